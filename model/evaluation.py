@@ -1,0 +1,55 @@
+"""MPJPE tables per action and protocol, for any predictor (PyTorch module or ONNX session)."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from model.data import DatasetSpec, Sequence
+from model.metrics import horizon_frames, mpjpe_tables
+from model.windows import INPUT_FRAMES, test_windows
+
+Predictor = Callable[[np.ndarray], np.ndarray]  # (batch, 10, J*3) mm -> (batch, horizon, J*3) mm
+
+
+def zero_velocity(observed: np.ndarray, horizon: int) -> np.ndarray:
+    """The baseline every table carries: the last observed pose, held."""
+    return np.repeat(observed[:, -1:], horizon, axis=1)
+
+
+def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], horizon: int,
+             protocols: tuple[str, ...] = ("srnn8", "256")) -> dict:
+    """{protocol: {action: {"model"|"zero_velocity": {"full"|"used": {ms: mm}}, "windows": n}}}.
+
+    Actions whose files are missing get {"missing": True}; an "average" entry averages the others.
+    """
+    skeleton = spec.skeleton
+    used = list(skeleton.used_joints)
+    frames_at = horizon_frames(horizon)
+    results: dict = {}
+    for protocol in protocols:
+        table: dict = {}
+        for action in spec.actions:
+            windows = test_windows(sequences, action, protocol, INPUT_FRAMES + horizon)
+            if len(windows) == 0:
+                table[action] = {"missing": True}
+                continue
+            observed = windows[:, :INPUT_FRAMES, used].reshape(len(windows), INPUT_FRAMES, -1)
+            future = windows[:, INPUT_FRAMES:].astype(np.float64)
+            entry: dict = {"windows": len(windows)}
+            candidates = {"model": lambda: predict(observed), "zero_velocity": lambda: zero_velocity(observed, horizon)}
+            for name, run in candidates.items():
+                predicted = np.asarray(run(), dtype=np.float64).reshape(len(windows), horizon, len(used), 3)
+                per_frame = mpjpe_tables(predicted, future, skeleton)
+                entry[name] = {k: {ms: float(v[i]) for ms, i in frames_at.items()} for k, v in per_frame.items()}
+            table[action] = entry
+        present = [e for e in table.values() if not e.get("missing")]
+        if present:
+            table["average"] = {
+                name: {k: {ms: float(np.mean([e[name][k][ms] for e in present])) for ms in frames_at}
+                       for k in ("full", "used")}
+                for name in ("model", "zero_velocity")
+            }
+        results[protocol] = table
+    return results

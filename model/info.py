@@ -1,0 +1,36 @@
+"""mgcn-info: parameter count and FLOPs per prediction of every preset."""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from model import build_model
+from model.presets import PRESETS
+from model.skeleton import get_skeleton
+
+
+def cost(preset: str, horizon: int, skeleton: str = "h36m") -> dict[str, float]:
+    """Parameters and FLOPs (2 per multiply-add) of one batch-1 prediction, counted by PyTorch."""
+    network = build_model(preset, horizon=horizon, skeleton=skeleton).eval()
+    observed = torch.zeros(1, network.config.input_frames, 3 * get_skeleton(skeleton).num_used)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        network(observed)
+    return {"parameters": sum(p.numel() for p in network.parameters()), "flops": counter.get_total_flops()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="mgcn-info", description=__doc__)
+    parser.add_argument("--skeleton", choices=["h36m", "cmu"], default="h36m")
+    args = parser.parse_args(argv)
+    print(f"| preset | horizon | parameters | MFLOP / prediction |\n|---|---|---|---|")
+    for preset in PRESETS:
+        for horizon in (10, 25):
+            c = cost(preset, horizon, args.skeleton)
+            print(f"| {preset} | {horizon} | {c['parameters'] / 1e6:.2f} M | {c['flops'] / 1e6:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

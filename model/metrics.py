@@ -1,0 +1,38 @@
+"""Mean per-joint position error, over the used joints and in the papers' 32-joint convention."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from model.skeleton import Skeleton
+
+HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
+FPS = 25
+
+
+def horizon_frames(horizon: int) -> dict[int, int]:
+    """Milliseconds -> output frame index, for the reporting horizons within `horizon` frames."""
+    return {ms: ms * FPS // 1000 - 1 for ms in HORIZONS_MS if ms * FPS // 1000 <= horizon}
+
+
+def mpjpe_per_frame(predicted: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(windows, frames, joints, 3) pair -> (frames,) mean joint error in the input units."""
+    return np.linalg.norm(predicted - target, axis=-1).mean(axis=(0, 2))
+
+
+def complete_pose(predicted_used: np.ndarray, target_full: np.ndarray, skeleton: Skeleton) -> np.ndarray:
+    """Used-joint predictions -> full tree: unused joints from the ground truth, twins from their twins."""
+    full = target_full.copy()
+    full[..., list(skeleton.used_joints), :] = predicted_used
+    for joint, twin in skeleton.twins.items():
+        full[..., joint, :] = full[..., twin, :]
+    return full
+
+
+def mpjpe_tables(predicted_used: np.ndarray, target_full: np.ndarray, skeleton: Skeleton) -> dict[str, np.ndarray]:
+    """Per-frame MPJPE over the used joints ("used") and over the full tree ("full")."""
+    target_used = target_full[..., list(skeleton.used_joints), :]
+    return {
+        "used": mpjpe_per_frame(predicted_used, target_used),
+        "full": mpjpe_per_frame(complete_pose(predicted_used, target_full, skeleton), target_full),
+    }

@@ -1,0 +1,62 @@
+"""Window selection: every training window, and the literature's test protocols."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from model.data import Sequence
+
+INPUT_FRAMES = 10
+SRNN_SEED = 1234567890
+PROTOCOLS = ("srnn8", "256", "all")
+
+
+def training_windows(sequences: list[Sequence], length: int, stride: int = 1) -> np.ndarray:
+    """(sequence index, start frame) of every window of `length` frames, every `stride` frames."""
+    pairs = [
+        (i, start)
+        for i, sequence in enumerate(sequences)
+        for start in range(0, len(sequence.positions) - length + 1, stride)
+    ]
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def srnn_starts(frames_1: int, frames_2: int, draws_per_subaction: int) -> list[tuple[int, int]]:
+    """(sub-action 1 or 2, start frame) pairs of the SRNN protocol, reproducible from its fixed seed.
+
+    One random state per action; each draw picks a frame in sub-action 1 then one in sub-action 2,
+    and the window starts so that its 10 observed frames end 50 frames after the drawn frame.
+    """
+    rng = np.random.RandomState(SRNN_SEED)
+    starts = []
+    for _ in range(draws_per_subaction):
+        draw_1 = rng.randint(16, frames_1 - 150)
+        draw_2 = rng.randint(16, frames_2 - 150)
+        starts.append((1, draw_1 + 50 - INPUT_FRAMES))
+        starts.append((2, draw_2 + 50 - INPUT_FRAMES))
+    return starts
+
+
+def test_windows(sequences: list[Sequence], action: str, protocol: str, length: int) -> np.ndarray:
+    """(windows, length, joints, 3) test windows of one action under `srnn8`, `256` or `all`.
+
+    `srnn8` and `256` alternate between sub-actions 1 and 2 (H3.6M); where an action has a single
+    recording (CMU test files), both draws come from it. An action without files gives an empty array.
+    """
+    recordings = sorted((s.subaction, s.positions) for s in sequences if s.action == action)
+    if not recordings:
+        return np.zeros((0, length, 0, 3), np.float32)
+    if protocol == "all":
+        return np.stack([
+            positions[start:start + length]
+            for _, positions in recordings
+            for start in range(len(positions) - length + 1)
+        ])
+    draws = {"srnn8": 4, "256": 128}.get(protocol)
+    if draws is None:
+        raise ValueError(f"unknown protocol {protocol!r}; known: {PROTOCOLS}")
+    first, second = recordings[0][1], recordings[min(1, len(recordings) - 1)][1]
+    if min(len(first), len(second)) < 170:  # the protocol draws from [16, frames - 150)
+        return np.zeros((0, length, first.shape[1], 3), np.float32)
+    starts = srnn_starts(len(first), len(second), draws)
+    return np.stack([(first if sub == 1 else second)[start:start + length] for sub, start in starts])
