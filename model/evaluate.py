@@ -70,15 +70,15 @@ def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from model.windows import INPUT_FRAMES, test_windows
+    from model.windows import INPUT_FRAMES, protocol_windows
 
     skeleton = spec.skeleton
     used = list(skeleton.used_joints)
     parents = skeleton.used_parents()
-    actions = [a for a in spec.actions if len(test_windows(sequences, a, "srnn8", INPUT_FRAMES + horizon))][:count]
+    actions = [a for a in spec.actions if len(protocol_windows(sequences, a, "srnn8", INPUT_FRAMES + horizon))][:count]
     fig, axes = plt.subplots(len(actions), 1, figsize=(12, 2.6 * len(actions)), squeeze=False)
     for ax, action in zip(axes[:, 0], actions):
-        window = test_windows(sequences, action, "srnn8", INPUT_FRAMES + horizon)[0][:, used]
+        window = protocol_windows(sequences, action, "srnn8", INPUT_FRAMES + horizon)[0][:, used]
         predicted = predict(window[None, :INPUT_FRAMES].reshape(1, INPUT_FRAMES, -1))[0].reshape(horizon, -1, 3)
         shown = list(range(0, INPUT_FRAMES, 3)) + list(range(INPUT_FRAMES, INPUT_FRAMES + horizon, max(1, horizon // 5)))
         for k, frame in enumerate(shown):

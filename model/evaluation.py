@@ -8,7 +8,7 @@ import numpy as np
 
 from model.data import DatasetSpec, Sequence
 from model.metrics import horizon_frames, mpjpe_tables
-from model.windows import INPUT_FRAMES, test_windows
+from model.windows import INPUT_FRAMES, protocol_windows
 
 Predictor = Callable[[np.ndarray], np.ndarray]  # (batch, 10, J*3) mm -> (batch, horizon, J*3) mm
 
@@ -31,7 +31,7 @@ def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], h
     for protocol in protocols:
         table: dict = {}
         for action in spec.actions:
-            windows = test_windows(sequences, action, protocol, INPUT_FRAMES + horizon)
+            windows = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon)
             if len(windows) == 0:
                 table[action] = {"missing": True}
                 continue

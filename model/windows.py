@@ -37,7 +37,7 @@ def srnn_starts(frames_1: int, frames_2: int, draws_per_subaction: int) -> list[
     return starts
 
 
-def test_windows(sequences: list[Sequence], action: str, protocol: str, length: int) -> np.ndarray:
+def protocol_windows(sequences: list[Sequence], action: str, protocol: str, length: int) -> np.ndarray:
     """(windows, length, joints, 3) test windows of one action under `srnn8`, `256` or `all`.
 
     `srnn8` and `256` alternate between sub-actions 1 and 2 (H3.6M); where an action has a single

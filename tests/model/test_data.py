@@ -1,0 +1,82 @@
+import gzip
+import logging
+import time
+
+import numpy as np
+import pytest
+
+from model.data import get_dataset, load_sequences, load_split
+from model.data.expmap_text import MalformedFileError, read_rows
+
+
+def write_motion(path, frames: int, values: int, seed: int = 0, gz: bool = True) -> None:
+    rows = np.random.default_rng(seed).normal(scale=0.3, size=(frames, values))
+    text = "\n".join(",".join(f"{v:.7f}" for v in row) for row in rows) + "\n"
+    if gz:
+        with gzip.open(path, "wt") as f:
+            f.write(text)
+    else:
+        path.write_text(text)
+
+
+def test_a_subject_folder_with_a_missing_file_loads_the_rest_and_warns(tmp_path, caplog):
+    subject = tmp_path / "h36m" / "S5"
+    subject.mkdir(parents=True)
+    write_motion(subject / "walking_1.txt.gz", 40, 99)
+    write_motion(subject / "walking_2.txt", 30, 99, gz=False)
+    write_motion(subject / "eating_1.txt.gz", 20, 99)
+    with caplog.at_level(logging.WARNING):
+        sequences = load_sequences(get_dataset("h36m"), ["S5"], tmp_path, actions=["walking", "eating"])
+    assert [(s.action, s.subaction, s.positions.shape) for s in sequences] == [
+        ("walking", 1, (20, 32, 3)), ("walking", 2, (15, 32, 3)), ("eating", 1, (10, 32, 3))]
+    assert "eating_2" in caplog.text
+    assert sequences[0].positions.dtype == np.float32
+    np.testing.assert_array_equal(sequences[0].positions[:, 0], 0.0)  # global translation removed
+
+
+def test_any_folder_path_can_be_evaluated(tmp_path):
+    write_motion(tmp_path / "walking_1.txt.gz", 10, 99)
+    sequences = load_sequences(get_dataset("h36m"), [str(tmp_path)], actions=["walking"])
+    assert len(sequences) == 1 and sequences[0].folder == tmp_path.name
+
+
+def test_a_malformed_line_names_file_and_line(tmp_path):
+    path = tmp_path / "walking_1.txt"
+    write_motion(path, 5, 99, gz=False)
+    lines = path.read_text().splitlines()
+    lines[3] = lines[3].replace(",", ";", 1)
+    path.write_text("\n".join(lines))
+    with pytest.raises(MalformedFileError, match=r"walking_1\.txt.*(line|row) 4"):
+        read_rows(path, 99)
+
+
+def test_a_wrong_column_count_is_an_error(tmp_path):
+    path = tmp_path / "walking_1.txt"
+    write_motion(path, 5, 98, gz=False)
+    with pytest.raises(MalformedFileError, match="expected 99 values"):
+        read_rows(path, 99)
+
+
+def test_a_missing_folder_is_an_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="S42"):
+        load_sequences(get_dataset("h36m"), ["S42"], tmp_path)
+
+
+def test_cmu_validation_holds_out_the_last_training_file(tmp_path):
+    folder = tmp_path / "cmu_mocap" / "train" / "walking"
+    folder.mkdir(parents=True)
+    for n in (1, 2, 3):
+        write_motion(folder / f"walking_{n}.txt.gz", 8, 117, seed=n)
+    spec = get_dataset("cmu")
+    train = load_split(spec, "train", tmp_path, actions=["walking"])
+    val = load_split(spec, "val", tmp_path, actions=["walking"])
+    assert [s.subaction for s in train] == [1, 2] and [s.subaction for s in val] == [3]
+    assert train[0].positions.shape == (4, 38, 3)
+
+
+def test_real_training_subjects_load_quickly(data_root):
+    started = time.monotonic()
+    sequences = load_split(get_dataset("h36m"), "train", data_root)
+    assert time.monotonic() - started < 60
+    assert {s.folder for s in sequences} == {"S1", "S6", "S7", "S8", "S9"}
+    assert len(sequences) == 5 * 30 - 14  # the files the shared copy lacks

@@ -1,0 +1,69 @@
+import json
+
+import numpy as np
+import pytest
+
+from model.data import Sequence
+from model.evaluate import main as mgcn_eval
+from model.windows import srnn_starts, protocol_windows, training_windows
+from tests.conftest import REFERENCE, require_data
+
+
+def ramp_sequence(action: str, subaction: int, frames: int) -> Sequence:
+    """Positions whose value is the frame index, so a window's content reveals where it starts."""
+    positions = np.broadcast_to(np.arange(frames, dtype=np.float32)[:, None, None], (frames, 32, 3)).copy()
+    return Sequence("S0", action, subaction, positions + 1000 * subaction)
+
+
+def test_training_windows_cover_every_start_with_stride():
+    sequences = [ramp_sequence("walking", 1, 30), ramp_sequence("walking", 2, 21)]
+    windows = training_windows(sequences, 20, stride=1)
+    assert len(windows) == 11 + 2
+    assert len(training_windows(sequences, 20, stride=5)) == 3 + 1
+    assert len(training_windows([ramp_sequence("walking", 1, 19)], 20)) == 0
+
+
+def test_srnn_starts_follow_the_seeded_protocol():
+    rng = np.random.RandomState(1234567890)
+    expected = []
+    for _ in range(4):
+        first, second = rng.randint(16, 1000 - 150), rng.randint(16, 800 - 150)
+        expected += [(1, first + 40), (2, second + 40)]
+    assert srnn_starts(1000, 800, 4) == expected
+    assert srnn_starts(1000, 800, 4) == srnn_starts(1000, 800, 4)
+
+
+@pytest.mark.parametrize("protocol, count", [("srnn8", 8), ("256", 256)])
+def test_protocol_windows_are_reproducible_and_alternate(protocol, count):
+    sequences = [ramp_sequence("eating", 1, 1000), ramp_sequence("eating", 2, 800)]
+    windows = protocol_windows(sequences, "eating", protocol, 35)
+    assert windows.shape == (count, 35, 32, 3)
+    starts = srnn_starts(1000, 800, count // 2)
+    for window, (subaction, start) in zip(windows, starts):
+        assert window[0, 0, 0] == 1000 * subaction + start
+        assert window[-1, 0, 0] == 1000 * subaction + start + 34
+    np.testing.assert_array_equal(windows, protocol_windows(sequences, "eating", protocol, 35))
+
+
+def test_all_protocol_and_missing_actions():
+    sequences = [ramp_sequence("eating", 1, 40), ramp_sequence("eating", 2, 36)]
+    assert len(protocol_windows(sequences, "eating", "all", 35)) == 6 + 2
+    assert len(protocol_windows(sequences, "walking", "srnn8", 35)) == 0
+    with pytest.raises(ValueError, match="unknown protocol"):
+        protocol_windows(sequences, "eating", "random", 35)
+
+
+def test_mgcn_eval_reproduces_the_reference_zero_velocity_on_s11(tmp_path):
+    require_data("h36m", "S11")
+    reference = json.loads((REFERENCE / "zero_velocity_S11.json").read_text())["protocols"]
+    out = tmp_path / "zero_velocity.json"
+    mgcn_eval(["--dataset", "h36m", "--folder", "S11", "--horizon", "25", "--protocols", "srnn8", "256",
+               "--json", str(out)])
+    results = json.loads(out.read_text())["results"]
+    for protocol, actions in reference.items():
+        for action, expected in actions.items():
+            entry = results[protocol][action]
+            assert entry["windows"] == expected["windows"]
+            for ours, theirs in (("full", "mpjpe32"), ("used", "mpjpe22")):
+                for ms, value in expected[theirs].items():
+                    assert abs(entry["zero_velocity"][ours][ms] - value) < 0.01, (protocol, action, ms)
