@@ -40,19 +40,48 @@ class GraphConv(nn.Module):
         return self.adjacency @ (x @ self.weight) + self.bias
 
 
+class NodeFeatureBatchNorm(nn.BatchNorm1d):
+    """Batch norm with statistics per (node, feature) pair, as the reference GCNs normalise."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, nodes, features)
+        return super().forward(x.flatten(1)).view_as(x)
+
+
+class FoldedNorm(nn.Module):
+    """Inference-time batch norm (and the preceding bias) as one per-(node, feature) scale and shift."""
+
+    def __init__(self, scale: torch.Tensor, shift: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("scale", scale)
+        self.register_buffer("shift", shift)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.scale + self.shift
+
+
 class GraphConvLayer(nn.Module):
     """Graph convolution, batch norm over (node, feature), tanh, dropout."""
 
     def __init__(self, nodes: int, in_features: int, out_features: int, dropout: float) -> None:
         super().__init__()
         self.conv = GraphConv(nodes, in_features, out_features)
-        self.norm = nn.BatchNorm1d(nodes * out_features)
+        self.norm = NodeFeatureBatchNorm(nodes * out_features)
         self.dropout = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.conv(x)
-        y = self.norm(y.flatten(1)).view_as(y)
-        return self.dropout(torch.tanh(y))
+        return self.dropout(torch.tanh(self.norm(self.conv(x))))
+
+    def fold_norm(self) -> None:
+        """Replaces the batch norm by its running-statistics affine map, with the conv bias folded in."""
+        norm = self.norm
+        if not isinstance(norm, NodeFeatureBatchNorm):
+            return
+        features = self.conv.bias.numel()
+        scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+        shift = norm.bias + (self.conv.bias.repeat(scale.numel() // features) - norm.running_mean) * scale
+        with torch.no_grad():
+            self.conv.bias.zero_()
+        self.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
 
 
 class ResidualGraphBlock(nn.Module):
@@ -185,6 +214,13 @@ class MGCN(nn.Module):
         self.register_buffer("dct", dct)
         self.register_buffer("idct", dct.T.contiguous())
         self.register_buffer("padding", torch.tensor(padding_indices(config.input_frames, config.horizon)))
+
+    def fold_batch_norms(self) -> "MGCN":
+        """Inference form for export: batch norms folded into scale-and-shift constants."""
+        for layer in self.modules():
+            if isinstance(layer, GraphConvLayer):
+                layer.fold_norm()
+        return self.eval()
 
     def forward_sequence(self, observed_mm: torch.Tensor) -> torch.Tensor:
         """(batch, input_frames, J*3) mm -> (batch, input_frames + horizon, J*3) mm, observed frames too."""

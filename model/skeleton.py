@@ -28,6 +28,7 @@ class Skeleton:
     # Which s2 component each s3 component is made of, for the coarse-to-fine decoder.
     s3_to_s2: tuple[tuple[int, ...], ...]
     values_per_frame: int  # columns of the exp-map text format
+    hips: tuple[int, int]  # (a, b): the vector from a to b points along +x in the rest pose
 
     @property
     def num_joints(self) -> int:
@@ -100,6 +101,7 @@ H36M = Skeleton(
                    (17, 18, 19, 20, 21)),
     s3_to_s2=((0, 1), (2, 3), (4, 5), (6, 7), (8, 9)),
     values_per_frame=99,
+    hips=(1, 6),
 )
 
 _CMU_OFFSETS_UNITS = [
@@ -137,6 +139,7 @@ CMU = Skeleton(
                    (19, 20, 21, 22, 23, 24)),
     s3_to_s2=((0, 1), (2, 3), (4, 5), (6, 7), (8, 9)),
     values_per_frame=117,
+    hips=(8, 2),
 )
 
 SKELETONS: dict[str, Skeleton] = {s.name: s for s in (H36M, CMU)}

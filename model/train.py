@@ -101,9 +101,10 @@ def train(args: argparse.Namespace) -> Path:
     if args.resume and last_path.exists():
         state = torch.load(last_path, map_location="cpu", weights_only=False)
         config = make_config("paper", **state["config"])
+        preset = state.get("preset", args.preset)
         print(f"resuming {last_path} after epoch {state['epoch']}")
     else:
-        state = None
+        state, preset = None, args.preset
         overrides = dict(_parse_override(o) for o in args.override)
         config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon, **overrides)
         log_path.unlink(missing_ok=True)
@@ -164,7 +165,7 @@ def train(args: argparse.Namespace) -> Path:
             log.write(json.dumps(record) + "\n")
         print(json.dumps(record))
         checkpoint = {
-            "config": config.to_dict(), "dataset": spec.name, "model": model.state_dict(),
+            "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": model.state_dict(),
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
             "best_score": min(best_score, score), "seconds": seconds, "rng": torch.get_rng_state(),
             "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {args.threads} threads",

@@ -1,0 +1,168 @@
+"""mgcn-export: a trained checkpoint -> the ONNX file and model card the service runs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime
+import torch
+
+from model.data import default_data_root, get_dataset, load_split
+from model.evaluation import evaluate
+from model.kinematics import forward_kinematics
+from model.mgcn import MGCN
+from model.presets import make_config
+from model.skeleton import get_skeleton
+from model.windows import INPUT_FRAMES
+
+OPSET = 17
+FPS = 25
+PARITY_LIMIT_MM = 0.01
+
+
+def load_network(checkpoint: Path) -> tuple[MGCN, dict]:
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    network = MGCN(make_config("paper", **state["config"]))
+    network.load_state_dict(state["model"])
+    return network.eval(), state
+
+
+def export_onnx(network: MGCN, path: Path) -> None:
+    """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis."""
+    network = network.fold_batch_norms()
+    example = torch.zeros(2, network.config.input_frames, 3 * get_skeleton(network.config.skeleton).num_used)
+    torch.onnx.export(
+        network, (example,), str(path), input_names=["poses"], output_names=["future"],
+        dynamic_axes={"poses": {0: "batch"}, "future": {0: "batch"}}, opset_version=OPSET,
+        do_constant_folding=True, dynamo=False,
+    )
+
+
+def attach_card(path: Path, card: dict) -> None:
+    """Stores the card in the file's metadata_props (the service reads only these) and beside it."""
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    entries = {"card": json.dumps(card), "name": card["name"], "horizon": str(card["horizon"]),
+               "input_frames": str(card["input_frames"]), "fps": str(card["fps"]), "units": card["units"]}
+    for key, value in entries.items():
+        model.metadata_props.add(key=key, value=value)
+    model.doc_string = f"MGCN {card['preset']} on {card['dataset']}: 10 poses -> {card['horizon']} future poses (mm)"
+    onnx.save(model, str(path))
+    onnx.checker.check_model(str(path), full_check=True)
+    path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+
+
+def parity_mm(network: MGCN, path: Path, observed: np.ndarray) -> float:
+    """Largest |onnxruntime - PyTorch eval()| over the given windows, mm."""
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    ours = session.run(None, {"poses": observed.astype(np.float32)})[0]
+    with torch.no_grad():
+        theirs = network(torch.from_numpy(observed).float()).numpy()
+    return float(np.abs(ours - theirs).max())
+
+
+def _constant_joints_mm(skeleton) -> dict[str, list[float]]:
+    """Where the joints the model does not predict sit once global motion is removed (the rest pose)."""
+    rest = forward_kinematics(np.zeros((1, skeleton.values_per_frame)), skeleton)[0]
+    return {str(j): [round(float(v), 4) for v in rest[j]] for j in skeleton.constant_joints}
+
+
+def make_card(name: str, network: MGCN, state: dict, validation: dict | None, parity: float) -> dict:
+    config = network.config
+    skeleton = get_skeleton(config.skeleton)
+    return {
+        "name": name,
+        "format": "mgcn-onnx/1",
+        "skeleton": {"name": skeleton.name, "joint_names": skeleton.used_names(), "parents": skeleton.used_parents(),
+                     "full_tree_joints": skeleton.num_joints, "full_tree_names": list(skeleton.joint_names),
+                     "full_tree_parents": list(skeleton.parents), "used_joints": list(skeleton.used_joints),
+                     "twins": {str(k): v for k, v in skeleton.twins.items()},
+                     "constant_joints_mm": _constant_joints_mm(skeleton), "hips": list(skeleton.hips)},
+        "input_frames": config.input_frames,
+        "horizon": config.horizon,
+        "fps": FPS,
+        "units": "mm",
+        "frame": "root-relative, global translation and heading removed",
+        "preset": state.get("preset", "custom"),
+        "config": config.to_dict(),
+        "dataset": state["dataset"],
+        "training": {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
+                     "hardware": state.get("hardware", platform.machine()), "arguments": state.get("args", {})},
+        "validation": validation,
+        "parity_max_abs_mm": parity,
+    }
+
+
+def validation_summary(network: MGCN, dataset: str, root: Path | None) -> dict | None:
+    """srnn8 and 256 averages on the validation split, model and zero velocity, 32-joint and used joints."""
+    spec = get_dataset(dataset)
+    try:
+        sequences = load_split(spec, "val", root or default_data_root())
+    except FileNotFoundError:
+        return None
+    from model.train import torch_predictor
+
+    results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon)
+    folder = ",".join(spec.splits["val"]) + (" (held-out files)" if "val" in spec.holdout_from.values() else "")
+    return {"folder": folder, **{p: t["average"] for p, t in results.items()},
+            "per_action": {p: {a: e["model"]["full"] for a, e in t.items() if "model" in e and a != "average"}
+                           for p, t in results.items()}}
+
+
+def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
+                      preset: str | None = None) -> Path:
+    network, state = load_network(checkpoint)
+    state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
+    name = name or f"{state['dataset']}-{state.get('preset', 'custom')}-t{network.config.horizon}"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / f"{name}.onnx"
+    validation = validation_summary(network, state["dataset"], data_root)
+    reference = MGCN(network.config)
+    reference.load_state_dict(network.state_dict())
+    reference.eval()
+    export_onnx(network, path)
+    observed = _parity_windows(state["dataset"], network.config, data_root)
+    parity = parity_mm(reference, path, observed)
+    if parity > PARITY_LIMIT_MM:
+        raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
+    attach_card(path, make_card(name, reference, state, validation, parity))
+    return path
+
+
+def _parity_windows(dataset: str, config, data_root: Path | None) -> np.ndarray:
+    """Real validation windows where the data is present, else synthetic moving poses."""
+    spec = get_dataset(dataset)
+    used = list(spec.skeleton.used_joints)
+    try:
+        sequences = load_split(spec, "val", data_root or default_data_root())
+        windows = [s.positions[i:i + INPUT_FRAMES, used] for s in sequences[:8] for i in (0, len(s.positions) // 2)]
+        return np.stack(windows).reshape(len(windows), INPUT_FRAMES, -1)
+    except FileNotFoundError:
+        rng = np.random.default_rng(0)
+        base = rng.normal(scale=300, size=(16, 1, 3 * len(used)))
+        return base + rng.normal(scale=5, size=(16, 1, 3 * len(used))) * np.arange(INPUT_FRAMES)[None, :, None]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="mgcn-export",
+        description="Export a checkpoint to ONNX (opset 17, dynamic batch, DCT/padding/IDCT inside) with its "
+                    "model card in metadata_props and beside it as JSON; checks parity with PyTorch.")
+    parser.add_argument("checkpoint", type=Path, help="best.pt from mgcn-train")
+    parser.add_argument("--out", type=Path, default=Path("service/models"), help="models folder")
+    parser.add_argument("--name", help="model name (default: <dataset>-<preset>-t<horizon>)")
+    parser.add_argument("--preset", help="preset name to record in the card (default: from the run's arguments)")
+    parser.add_argument("--data-root", type=Path, default=None)
+    args = parser.parse_args(argv)
+    path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset)
+    card = json.loads(path.with_suffix(".json").read_text())
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), parity {card['parity_max_abs_mm']:.5f} mm")
+
+
+if __name__ == "__main__":
+    main()

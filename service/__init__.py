@@ -1,0 +1,1 @@
+"""The MGCN prediction service: numpy, onnxruntime and FastAPI only (never torch)."""

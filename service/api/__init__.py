@@ -1,0 +1,1 @@
+"""HTTP and websocket interfaces of the service."""

@@ -1,0 +1,87 @@
+"""One error enum, mapped once to HTTP status and the one error body shape."""
+
+from __future__ import annotations
+
+import logging
+from enum import Enum
+from typing import Any
+
+import orjson
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+log = logging.getLogger(__name__)
+
+
+class ErrorCode(str, Enum):
+    invalid_request = "invalid_request"
+    invalid_poses = "invalid_poses"
+    unsupported_horizon = "unsupported_horizon"
+    unknown_model = "unknown_model"
+    unknown_session = "unknown_session"
+    not_found = "not_found"
+    method_not_allowed = "method_not_allowed"
+    payload_too_large = "payload_too_large"
+    unauthorized = "unauthorized"
+    rate_limited = "rate_limited"
+    overloaded = "overloaded"
+    session_limit_reached = "session_limit_reached"
+    not_ready = "not_ready"
+    inference_failed = "inference_failed"
+    internal_error = "internal_error"
+
+
+STATUS = {
+    ErrorCode.invalid_request: 422, ErrorCode.invalid_poses: 422, ErrorCode.unsupported_horizon: 422,
+    ErrorCode.unknown_model: 404, ErrorCode.unknown_session: 404, ErrorCode.not_found: 404,
+    ErrorCode.method_not_allowed: 405, ErrorCode.payload_too_large: 413, ErrorCode.unauthorized: 401,
+    ErrorCode.rate_limited: 429, ErrorCode.overloaded: 429, ErrorCode.session_limit_reached: 429,
+    ErrorCode.not_ready: 503, ErrorCode.inference_failed: 500, ErrorCode.internal_error: 500,
+}
+RETRY_AFTER_S = {ErrorCode.overloaded: 1, ErrorCode.session_limit_reached: 5, ErrorCode.not_ready: 1,
+                 ErrorCode.rate_limited: 1}
+
+
+class ServiceError(Exception):
+    def __init__(self, code: ErrorCode, message: str, details: Any = None) -> None:
+        super().__init__(message)
+        self.code, self.message, self.details = code, message, details
+
+    def body(self) -> dict:
+        return {"error": {"code": self.code.value, "message": self.message, "details": self.details}}
+
+
+def error_response(error: ServiceError) -> Response:
+    headers = {"Retry-After": str(RETRY_AFTER_S[error.code])} if error.code in RETRY_AFTER_S else None
+    return Response(orjson.dumps(error.body()), status_code=STATUS[error.code], media_type="application/json",
+                    headers=headers)
+
+
+def _validation_details(error: RequestValidationError) -> list[dict]:
+    """Where and what, without echoing the (possibly huge) input back."""
+    return [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
+            for e in error.errors()[:20]]
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    @app.exception_handler(ServiceError)
+    async def _service_error(request: Request, error: ServiceError) -> Response:
+        return error_response(error)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(request: Request, error: RequestValidationError) -> Response:
+        return error_response(ServiceError(ErrorCode.invalid_request, "the request does not match the schema",
+                                           _validation_details(error)))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, error: StarletteHTTPException) -> Response:
+        code = {404: ErrorCode.not_found, 405: ErrorCode.method_not_allowed,
+                413: ErrorCode.payload_too_large}.get(error.status_code, ErrorCode.invalid_request)
+        return error_response(ServiceError(code, str(error.detail)))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, error: Exception) -> Response:
+        log.exception("unhandled error", extra={"path": request.url.path})
+        return error_response(ServiceError(ErrorCode.internal_error, "internal error"))

@@ -1,0 +1,110 @@
+"""Request and response bodies of API v1 (the OpenAPI schema is generated from these)."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Pose = list[list[float]]  # [joints][3]
+
+
+class PoseOptions(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    units: Literal["mm", "m"] = Field("mm", description="units of the poses sent and returned")
+    layout: Literal["model", "h36m32", "cmu38"] = Field(
+        "model", description="'model': the model's joints in its order; 'h36m32'/'cmu38': the full tree")
+    frame: Literal["model", "world"] = Field(
+        "model", description="'world': global position and heading present (full-tree layout only)")
+
+
+class PredictRequest(PoseOptions):
+    poses: list[Pose] = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
+    horizon: int | None = Field(None, ge=1, le=100, description="future frames (10 = 400 ms, 25 = 1 s)")
+    model: str | None = Field(None, max_length=100, description="model name; default: the one for the horizon")
+
+
+class BatchWindow(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    poses: list[Pose]
+
+
+class PredictBatchRequest(PoseOptions):
+    windows: list[BatchWindow] = Field(..., min_length=1)
+    horizon: int | None = Field(None, ge=1, le=100)
+    model: str | None = Field(None, max_length=100)
+
+
+class Prediction(BaseModel):
+    model: str
+    horizon: int
+    fps: int
+    units: str
+    frames: list[Pose] = Field(..., description="[horizon][joints][3], the predicted future")
+    latency_ms: float
+
+
+class PredictionBatch(BaseModel):
+    model: str
+    horizon: int
+    fps: int
+    units: str
+    predictions: list[list[Pose]]
+    latency_ms: float
+
+
+class SessionCreate(PoseOptions):
+    horizon: int | None = Field(None, ge=1, le=100)
+    model: str | None = Field(None, max_length=100)
+
+
+class SessionCreated(BaseModel):
+    session_id: str
+    ttl_s: float
+    model: str
+    horizon: int
+
+
+class SessionPoses(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    poses: list[Pose] = Field(..., min_length=1, description="1..n new poses, oldest first")
+
+
+class SessionAppended(BaseModel):
+    buffered: int
+    prediction: Prediction | None
+
+
+class SessionInfo(BaseModel):
+    session_id: str
+    model: str
+    horizon: int
+    buffered: int
+    received: int
+    ttl_s: float
+    units: str
+    layout: str
+    frame: str
+
+
+class ModelInfo(BaseModel):
+    name: str
+    skeleton: dict
+    input_frames: int
+    horizons: list[int]
+    fps: int
+    units: str
+    dataset: str
+    preset: str
+    accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")
+
+
+class ModelList(BaseModel):
+    models: list[ModelInfo]
+    default_by_horizon: dict[str, str]
+
+
+class Health(BaseModel):
+    status: str
+    detail: str | None = None

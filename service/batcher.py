@@ -1,0 +1,116 @@
+"""Micro-batching: windows from many callers become one onnxruntime call, off the event loop."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.metrics import METRICS
+from service.registry import LoadedModel
+
+
+class Overloaded(RuntimeError):
+    """The model's queue is full: the caller should retry later rather than wait without bound."""
+
+
+@dataclass
+class _Pending:
+    window: np.ndarray
+    future: asyncio.Future
+    queued_at: float
+
+
+class MicroBatcher:
+    """Collects windows for up to `max_wait_ms` or `max_batch` windows, then runs them together.
+
+    One worker task per model; inference runs in a dedicated thread so the event loop keeps
+    serving. A full queue raises Overloaded at once (load shedding) instead of queueing forever.
+    """
+
+    def __init__(self, model: LoadedModel, max_batch: int, max_wait_ms: float, max_queue: int) -> None:
+        self.model = model
+        self.max_batch = max_batch
+        self.max_wait_s = max_wait_ms / 1000.0
+        self.max_queue = max_queue
+        self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
+        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"ort-{model.card.name}")
+        self._worker: asyncio.Task | None = None
+
+    def start(self) -> None:
+        self._worker = asyncio.get_running_loop().create_task(self._run())
+
+    async def stop(self) -> None:
+        """Finishes what is queued, then stops the worker."""
+        if self._worker is None:
+            return
+        await self._queue.join()
+        self._worker.cancel()
+        try:
+            await self._worker
+        except asyncio.CancelledError:
+            pass
+        self._executor.shutdown(wait=True)
+        self._worker = None
+
+    @property
+    def queued(self) -> int:
+        return self._queue.qsize()
+
+    async def predict(self, windows: np.ndarray) -> np.ndarray:
+        """(n, input_frames, joints*3) float32 mm -> (n, horizon, joints*3): queued window by window."""
+        if self._queue.qsize() + len(windows) > self.max_queue:
+            METRICS.shed.labels(model=self.model.card.name).inc()
+            raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued")
+        loop = asyncio.get_running_loop()
+        now = time.perf_counter()
+        futures = []
+        for window in windows:
+            future = loop.create_future()
+            self._queue.put_nowait(_Pending(window, future, now))
+            futures.append(future)
+        return np.stack(await asyncio.gather(*futures))
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        while True:
+            batch = [await self._queue.get()]
+            deadline = loop.time() + self.max_wait_s
+            while len(batch) < self.max_batch:
+                remaining = deadline - loop.time()
+                if self._queue.empty() and remaining <= 0:
+                    break
+                try:
+                    batch.append(self._queue.get_nowait() if not self._queue.empty()
+                                 else await asyncio.wait_for(self._queue.get(), remaining))
+                except asyncio.TimeoutError:
+                    break
+            await self._infer(loop, batch)
+            for _ in batch:
+                self._queue.task_done()
+
+    async def _infer(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending]) -> None:
+        name = self.model.card.name
+        started = time.perf_counter()
+        for pending in batch:
+            METRICS.queue_seconds.labels(model=name).observe(started - pending.queued_at)
+        try:
+            windows = np.stack([p.window for p in batch])
+            future = await loop.run_in_executor(self._executor, self.model.predict, windows)
+        except Exception as error:  # an inference failure answers every caller of this batch, never the loop
+            for pending in batch:
+                if not pending.future.done():
+                    pending.future.set_exception(InferenceFailed(str(error)))
+            return
+        METRICS.inference_seconds.labels(model=name).observe(time.perf_counter() - started)
+        METRICS.batch_size.labels(model=name).observe(len(batch))
+        for pending, result in zip(batch, future):
+            if not pending.future.done():  # a caller that went away has cancelled its future
+                pending.future.set_result(result)
+
+
+class InferenceFailed(RuntimeError):
+    """onnxruntime raised while running a batch."""

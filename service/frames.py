@@ -1,0 +1,105 @@
+"""Units, joint layouts and the world frame: client poses <-> the model's root-relative mm frame."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from service.registry import ModelCard
+
+Units = Literal["mm", "m"]
+Layout = Literal["model", "h36m32", "cmu38"]
+Frame = Literal["model", "world"]
+FULL_LAYOUTS = {"h36m32": "h36m", "cmu38": "cmu"}
+MM_PER = {"mm": 1.0, "m": 1000.0}
+MAX_MODEL_FRAME_MM = 1.0e4  # a root-relative joint 10 m away is not a human pose
+MAX_WORLD_MM = 1.0e7
+
+
+class PoseError(ValueError):
+    """Poses that cannot be brought to the model's frame; the message says why."""
+
+
+@dataclass(frozen=True)
+class PoseFormat:
+    units: Units = "mm"
+    layout: Layout = "model"
+    frame: Frame = "model"
+
+    def check(self, card: ModelCard) -> None:
+        if self.layout != "model" and FULL_LAYOUTS[self.layout] != card.skeleton:
+            raise PoseError(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton)")
+        if self.frame == "world" and self.layout == "model":
+            raise PoseError("frame 'world' needs the full-tree layout (root and hips present), e.g. h36m32")
+
+    def joints_in(self, card: ModelCard) -> int:
+        return card.joints if self.layout == "model" else card.full_tree_joints
+
+
+def _rot_y(heading: np.ndarray) -> np.ndarray:
+    """(n,) angles -> (n, 3, 3) rotations about the vertical (y) axis, column-vector convention."""
+    c, s = np.cos(heading), np.sin(heading)
+    zero, one = np.zeros_like(c), np.ones_like(c)
+    return np.stack([c, zero, s, zero, one, zero, -s, zero, c], axis=-1).reshape(-1, 3, 3)
+
+
+def _check_values(poses: np.ndarray, limit_mm: float) -> None:
+    if not np.isfinite(poses).all():
+        raise PoseError("poses contain NaN or infinite values")
+    if np.abs(poses).max(initial=0.0) > limit_mm:
+        raise PoseError(f"poses contain coordinates beyond {limit_mm:g} mm")
+
+
+def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple[np.ndarray, np.ndarray | None]:
+    """(n, joints_in, 3) client poses -> ((n, joints*3) float32 model-frame mm, (n, 4) world motion or None).
+
+    World frame: each frame's root translation and heading (the hips' direction about the vertical
+    axis) are removed, as the training data removed the global motion.
+    """
+    expected = fmt.joints_in(card)
+    if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
+        raise PoseError(f"expected poses of shape [frames][{expected}][3] for layout {fmt.layout}, "
+                        f"got {list(poses.shape)}")
+    mm = poses.astype(np.float64) * MM_PER[fmt.units]
+    _check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
+    motion = None
+    if fmt.frame == "world":
+        root_joint, (hip_a, hip_b) = 0, card.raw["skeleton"]["hips"]
+        root = mm[:, root_joint]
+        hips = mm[:, hip_b] - mm[:, hip_a]
+        heading = np.arctan2(-hips[:, 2], hips[:, 0])
+        mm = np.einsum("njc,ncd->njd", mm - root[:, None], _rot_y(heading))  # p @ R(h) == R(-h) p
+        motion = np.concatenate([root, heading[:, None]], axis=1)
+        _check_values(mm, MAX_MODEL_FRAME_MM)
+    if fmt.layout != "model":
+        mm = mm[:, list(card.used_joints)]
+    return mm.reshape(len(mm), -1).astype(np.float32), motion
+
+
+def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
+                     motion: np.ndarray | None = None) -> np.ndarray:
+    """(T, joints*3) model-frame mm -> (T, joints_out, 3) in the client's units, layout and frame.
+
+    World frame: root translation and heading continue at the velocity of the last two observed frames.
+    """
+    poses = future.reshape(len(future), card.joints, 3).astype(np.float64)
+    if fmt.layout != "model":
+        full = np.zeros((len(poses), card.full_tree_joints, 3))
+        for joint, position in card.constant_joints_mm.items():
+            full[:, joint] = position
+        full[:, list(card.used_joints)] = poses
+        for joint, twin in card.twins.items():
+            full[:, joint] = full[:, twin]
+        poses = full
+    if fmt.frame == "world":
+        if motion is None or len(motion) < 1:
+            raise PoseError("world frame needs the observed root motion")
+        last = motion[-1]
+        velocity = motion[-1] - motion[-2] if len(motion) > 1 else np.zeros(4)
+        velocity[3] = (velocity[3] + np.pi) % (2 * np.pi) - np.pi
+        steps = np.arange(1, len(poses) + 1)[:, None]
+        root, heading = last[:3] + steps * velocity[:3], last[3] + steps[:, 0] * velocity[3]
+        poses = np.einsum("njc,ndc->njd", poses, _rot_y(heading)) + root[:, None]
+    return (poses / MM_PER[fmt.units]).astype(np.float32)

@@ -1,0 +1,146 @@
+"""Model cards and onnxruntime sessions: loaded, validated and warmed up once at start-up."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+
+from service.settings import Settings
+
+log = logging.getLogger(__name__)
+
+CARD_FORMAT = "mgcn-onnx/1"
+
+
+class ModelLoadError(RuntimeError):
+    """A model file that cannot serve; the message names the file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class ModelCard:
+    name: str
+    skeleton: str
+    joint_names: tuple[str, ...]
+    parents: tuple[int, ...]
+    used_joints: tuple[int, ...]  # positions of the model's joints in the full tree
+    full_tree_joints: int
+    twins: dict[int, int]
+    constant_joints_mm: dict[int, tuple[float, float, float]]  # root-relative, fixed in the model frame
+    input_frames: int
+    horizon: int
+    fps: int
+    units: str
+    raw: dict  # the whole card, for /v1/models
+
+    @property
+    def joints(self) -> int:
+        return len(self.joint_names)
+
+    @classmethod
+    def from_json(cls, text: str, source: Path) -> "ModelCard":
+        try:
+            card = json.loads(text)
+            if card.get("format") != CARD_FORMAT:
+                raise ValueError(f"card format {card.get('format')!r}, expected {CARD_FORMAT!r}")
+            skeleton = card["skeleton"]
+            result = cls(
+                name=str(card["name"]), skeleton=str(skeleton["name"]),
+                joint_names=tuple(skeleton["joint_names"]), parents=tuple(int(p) for p in skeleton["parents"]),
+                used_joints=tuple(int(j) for j in skeleton["used_joints"]),
+                full_tree_joints=int(skeleton["full_tree_joints"]),
+                twins={int(k): int(v) for k, v in skeleton["twins"].items()},
+                constant_joints_mm={int(k): tuple(v) for k, v in skeleton["constant_joints_mm"].items()},
+                input_frames=int(card["input_frames"]), horizon=int(card["horizon"]), fps=int(card["fps"]),
+                units=str(card["units"]), raw=card,
+            )
+        except (KeyError, TypeError, ValueError) as error:
+            raise ModelLoadError(f"{source}: invalid model card: {error}") from None
+        if result.units != "mm" or len(result.parents) != result.joints or len(result.used_joints) != result.joints:
+            raise ModelLoadError(f"{source}: inconsistent model card (units, joints or parents)")
+        return result
+
+
+class LoadedModel:
+    """One ONNX model ready to predict batches; onnxruntime's run() is safe to call from many threads."""
+
+    def __init__(self, path: Path, settings: Settings) -> None:
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = settings.threads
+        options.inter_op_num_threads = 1
+        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if settings.allow_spinning else "0")
+        try:
+            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        except Exception as error:  # onnxruntime raises its own exception types for corrupt files
+            raise ModelLoadError(f"{path}: not a loadable ONNX model ({type(error).__name__}: {error})") from None
+        metadata = self.session.get_modelmeta().custom_metadata_map
+        if "card" not in metadata:
+            raise ModelLoadError(f"{path}: no model card in the file's metadata_props")
+        self.card = ModelCard.from_json(metadata["card"], path)
+        self.path = path
+        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
+        if [i.name for i in inputs] != ["poses"] or [o.name for o in outputs] != ["future"]:
+            raise ModelLoadError(f"{path}: expected input 'poses' and output 'future'")
+        self.warm_up()
+
+    def predict(self, windows: np.ndarray) -> np.ndarray:
+        """(batch, input_frames, joints*3) float32 mm -> (batch, horizon, joints*3) float32 mm."""
+        return self.session.run(None, {"poses": windows})[0]
+
+    def warm_up(self) -> None:
+        """Runs every batch size class once so the first real request pays no allocation cost."""
+        shape = (self.card.input_frames, 3 * self.card.joints)
+        for batch in (1, 8, 32):
+            future = self.predict(np.zeros((batch, *shape), np.float32))
+            if future.shape != (batch, self.card.horizon, 3 * self.card.joints) or not np.isfinite(future).all():
+                raise ModelLoadError(f"{self.path}: warm-up gave output of shape {future.shape}, "
+                                     f"expected (batch, {self.card.horizon}, {3 * self.card.joints}) and finite")
+
+
+class ModelRegistry:
+    """Every model of a folder, by name, with a default per horizon."""
+
+    def __init__(self, models: list[LoadedModel]) -> None:
+        self.models = {m.card.name: m for m in models}
+        self._defaults: dict[int, LoadedModel] = {}
+        for model in sorted(models, key=lambda m: (m.card.skeleton != "h36m", m.card.name)):
+            self._defaults.setdefault(model.card.horizon, model)
+
+    @classmethod
+    def load(cls, settings: Settings) -> "ModelRegistry":
+        folder = settings.models_dir
+        paths = sorted(Path(folder).glob("*.onnx"))
+        if not paths:
+            raise ModelLoadError(f"{folder}: no *.onnx models in the models folder")
+        models = [LoadedModel(path, settings) for path in paths]
+        names = [m.card.name for m in models]
+        if len(set(names)) != len(names):
+            raise ModelLoadError(f"{folder}: two model files declare the same model name")
+        for model in models:
+            log.info("loaded model", extra={"model": model.card.name, "path": str(model.path)})
+        return cls(models)
+
+    def resolve(self, name: str | None, horizon: int | None) -> LoadedModel:
+        """The named model, or the default one for the horizon; raises KeyError/ValueError with the reason."""
+        if name is not None:
+            if name not in self.models:
+                raise KeyError(name)
+            model = self.models[name]
+            if horizon is not None and horizon > model.card.horizon:
+                raise ValueError(f"model {name} predicts {model.card.horizon} frames, not {horizon}")
+            return model
+        horizon = horizon or min(self._defaults)
+        if horizon in self._defaults:
+            return self._defaults[horizon]
+        longer = [m for h, m in sorted(self._defaults.items()) if h > horizon]
+        if not longer:
+            raise ValueError(f"no model predicts {horizon} frames; available horizons: {sorted(self._defaults)}")
+        return longer[0]
+
+    def horizons(self) -> list[int]:
+        return sorted(self._defaults)

@@ -1,0 +1,33 @@
+"""Every setting of the service, in one typed place (environment variables with the MGCN_ prefix)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pydantic import Field, SecretStr
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+BUNDLED_MODELS = Path(__file__).parent / "models"
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="MGCN_", extra="ignore")
+
+    host: str = Field("127.0.0.1", description="bind address; 0.0.0.0 only inside a container")
+    port: int = Field(8000, ge=1, le=65535)
+    models_dir: Path = Field(BUNDLED_MODELS, description="folder of *.onnx models with their cards")
+    threads: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="onnxruntime intra-op threads")
+    allow_spinning: bool = Field(False, description="onnxruntime thread spinning: lower latency, busier cores")
+    max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
+    max_wait_ms: float = Field(2.0, ge=0.0, le=100.0, description="longest a window waits for a batch to fill")
+    max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")
+    session_ttl_s: float = Field(300.0, gt=0, description="idle sessions are evicted after this")
+    max_sessions: int = Field(1000, ge=1)
+    max_body_bytes: int = Field(1_000_000, ge=1024, description="largest HTTP body or websocket message")
+    max_frames_per_message: int = Field(250, ge=10, description="most poses in one request")
+    max_batch_windows: int = Field(256, ge=1, description="most windows in one /v1/predict/batch")
+    ws_max_messages_per_s: float = Field(200.0, gt=0, description="per-connection websocket message rate")
+    api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
+    log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
+    shutdown_timeout_s: float = Field(10.0, gt=0, description="grace for in-flight work on SIGTERM")
