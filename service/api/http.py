@@ -48,9 +48,9 @@ metrics = APIRouter(dependencies=[Depends(require_api_key)])
 
 
 @health.get("/healthz", response_model=Health)
-def healthz() -> dict:
+def healthz() -> Response:
     """Alive: the process answers."""
-    return {"status": "ok"}
+    return json_response({"status": "ok"})
 
 
 @health.get("/readyz", response_model=Health, responses={503: {"description": "not ready"}})

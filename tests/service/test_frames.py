@@ -1,0 +1,55 @@
+import numpy as np
+import pytest
+
+from service.frames import PoseError, PoseFormat, _rot_y, from_model_frame, to_model_frame
+
+
+@pytest.fixture
+def card(registry):
+    return registry.resolve(None, 10).card
+
+
+def rest_pose_sequence(card, frames: int) -> np.ndarray:
+    """Full-tree root-relative poses whose hips lie along +x, like the training data."""
+    full = np.zeros((frames, card.full_tree_joints, 3))
+    for joint, position in card.constant_joints_mm.items():
+        full[:, joint] = position
+    rng = np.random.default_rng(0)
+    full[:, list(card.used_joints)] = rng.normal(scale=300, size=(1, card.joints, 3)) + np.arange(frames)[:, None, None]
+    for joint, twin in card.twins.items():
+        full[:, joint] = full[:, twin]
+    return full
+
+
+def test_world_frame_removes_and_restores_root_and_heading(card):
+    local = rest_pose_sequence(card, 10)
+    headings = 0.3 + 0.05 * np.arange(12)
+    roots = np.array([100.0, 0.0, -50.0]) + np.arange(12)[:, None] * np.array([20.0, 1.0, -10.0])
+    world = np.einsum("njc,ndc->njd", np.concatenate([local, local[-1:].repeat(2, 0)]), _rot_y(headings)) + roots[:, None]
+    fmt = PoseFormat(layout="h36m32", frame="world")
+    rows, motion = to_model_frame(world[:10], fmt, card)
+    np.testing.assert_allclose(rows.reshape(10, -1, 3), local[:, list(card.used_joints)], atol=1e-3)
+    np.testing.assert_allclose(motion[:, 3], headings[:10], atol=1e-9)
+    future = np.repeat(rows[-1:], 2, axis=0)
+    restored = from_model_frame(future, fmt, card, motion)
+    np.testing.assert_allclose(restored, world[10:12], atol=1e-2)  # constant-velocity extrapolation is exact here
+
+
+def test_units_and_layout(card):
+    local = rest_pose_sequence(card, 3)
+    rows_mm, _ = to_model_frame(local, PoseFormat(layout="h36m32"), card)
+    rows_m, _ = to_model_frame(local / 1000, PoseFormat(units="m", layout="h36m32"), card)
+    np.testing.assert_allclose(rows_m, rows_mm, atol=1e-3)
+    back = from_model_frame(rows_mm, PoseFormat(units="m", layout="h36m32"), card)
+    np.testing.assert_allclose(back, local / 1000, atol=1e-6)
+
+
+def test_bad_poses(card):
+    with pytest.raises(PoseError, match="shape"):
+        to_model_frame(np.zeros((10, 21, 3)), PoseFormat(), card)
+    with pytest.raises(PoseError, match="NaN"):
+        to_model_frame(np.full((10, 22, 3), np.nan), PoseFormat(), card)
+    with pytest.raises(PoseError, match="beyond"):
+        to_model_frame(np.full((10, 22, 3), 2e4), PoseFormat(), card)
+    with pytest.raises(PoseError, match="does not fit"):
+        PoseFormat(layout="cmu38").check(card)

@@ -1,0 +1,165 @@
+import numpy as np
+import pytest
+
+from service.frames import PoseFormat
+from tests.service.conftest import walking_poses
+
+POSES = walking_poses()
+
+
+def error_code(response) -> str:
+    body = response.json()
+    assert set(body) == {"error"} and set(body["error"]) == {"code", "message", "details"}
+    return body["error"]["code"]
+
+
+def test_health_and_readiness(client):
+    assert client.get("/healthz").json() == {"status": "ok"}
+    ready = client.get("/readyz")
+    assert ready.status_code == 200 and ready.json()["status"] == "ready"
+
+
+def test_models_list_every_model_with_its_card(client, registry):
+    body = client.get("/v1/models").json()
+    assert {m["name"] for m in body["models"]} == set(registry.models)
+    for model in body["models"]:
+        assert model["input_frames"] == 10 and model["fps"] == 25 and model["units"] == "mm"
+        assert len(model["skeleton"]["joint_names"]) == len(model["skeleton"]["parents"])
+        assert model["accuracy"] is not None
+    assert set(body["default_by_horizon"]) >= {"10", "25"}
+
+
+@pytest.mark.parametrize("horizon", [10, 25])
+def test_predict_returns_the_horizon(client, horizon):
+    response = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": horizon})
+    assert response.status_code == 200, response.text
+    body = response.json()
+    assert np.array(body["frames"]).shape == (horizon, 22, 3)
+    assert body["horizon"] == horizon and body["fps"] == 25 and body["latency_ms"] > 0
+    assert body["model"].startswith("h36m")
+
+
+def test_metres_in_metres_out(client):
+    mm = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
+    m = client.post("/v1/predict", json={"poses": (POSES / 1000).tolist(), "horizon": 10, "units": "m"}).json()
+    np.testing.assert_allclose(np.array(m["frames"]) * 1000, mm["frames"], atol=0.05)
+
+
+def test_full_tree_layout_in_and_out(client, registry):
+    card = registry.resolve(None, 10).card
+    full = np.zeros((10, 32, 3))
+    full[:, list(card.used_joints)] = POSES
+    body = client.post("/v1/predict", json={"poses": full.tolist(), "horizon": 10, "layout": "h36m32"}).json()
+    frames = np.array(body["frames"])
+    reduced = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
+    assert frames.shape == (10, 32, 3)
+    np.testing.assert_allclose(frames[:, list(card.used_joints)], reduced["frames"], atol=1e-3)
+    for joint, twin in card.twins.items():
+        np.testing.assert_array_equal(frames[:, joint], frames[:, twin])
+
+
+def test_batch_is_one_call_and_equals_single_predictions(client):
+    windows = [walking_poses(seed=s) for s in range(3)]
+    batch = client.post("/v1/predict/batch", json={"windows": [{"poses": w.tolist()} for w in windows],
+                                                   "horizon": 10}).json()
+    assert len(batch["predictions"]) == 3
+    for window, predicted in zip(windows, batch["predictions"]):
+        single = client.post("/v1/predict", json={"poses": window.tolist(), "horizon": 10}).json()
+        np.testing.assert_allclose(predicted, single["frames"], atol=1e-3)
+
+
+@pytest.mark.parametrize("payload, status, code", [
+    ({"poses": POSES[:9].tolist()}, 422, "invalid_poses"),
+    ({"poses": POSES[:, :21].tolist()}, 422, "invalid_poses"),
+    ({"poses": [[[float("nan")] * 3] * 22] * 10}, 422, "invalid_poses"),
+    ({"poses": (POSES * 1e6).tolist()}, 422, "invalid_poses"),
+    ({"poses": POSES.tolist(), "horizon": 99}, 422, "unsupported_horizon"),
+    ({"poses": POSES.tolist(), "model": "nope"}, 404, "unknown_model"),
+    ({"poses": POSES.tolist(), "colour": "red"}, 422, "invalid_request"),
+    ({"poses": "ten poses"}, 422, "invalid_request"),
+    ({"poses": POSES.tolist(), "frame": "world"}, 422, "invalid_poses"),
+    ({"poses": [[1, 2, 3]] * 10}, 422, "invalid_request"),
+])
+def test_bad_predictions_get_a_specific_error(client, payload, status, code):
+    response = client.post("/v1/predict", json=payload) if "nan" not in str(payload) else client.post(
+        "/v1/predict", content=str(payload).replace("nan", "NaN").replace("'", '"'),
+        headers={"content-type": "application/json"})
+    assert response.status_code == status, response.text
+    assert error_code(response) == code
+    assert "Traceback" not in response.text and "/" not in response.json()["error"]["message"].replace("/v1", "")
+
+
+def test_unknown_routes_and_methods_use_the_error_shape(client):
+    assert error_code(client.get("/v1/nothing")) == "not_found"
+    assert error_code(client.put("/v1/predict", json={})) == "method_not_allowed"
+
+
+def test_oversize_bodies_are_refused(client):
+    response = client.post("/v1/predict", content=b"[" + b"0," * 600_000 + b"0]",
+                           headers={"content-type": "application/json"})
+    assert response.status_code == 413 and error_code(response) == "payload_too_large"
+
+
+def test_session_lifecycle(client):
+    created = client.post("/v1/sessions", json={"horizon": 25})
+    assert created.status_code == 201
+    session_id = created.json()["session_id"]
+    assert len(session_id) == 32 and created.json()["ttl_s"] > 0
+    first = client.post(f"/v1/sessions/{session_id}/poses", json={"poses": POSES[:4].tolist()}).json()
+    assert first == {"buffered": 4, "prediction": None}
+    info = client.get(f"/v1/sessions/{session_id}").json()
+    assert info["buffered"] == 4 and info["received"] == 4 and info["horizon"] == 25
+    second = client.post(f"/v1/sessions/{session_id}/poses", json={"poses": POSES[4:].tolist()}).json()
+    assert second["buffered"] == 10 and np.array(second["prediction"]["frames"]).shape == (25, 22, 3)
+    assert client.delete(f"/v1/sessions/{session_id}").status_code == 204
+    assert error_code(client.get(f"/v1/sessions/{session_id}")) == "unknown_session"
+    assert error_code(client.delete(f"/v1/sessions/{session_id}")) == "unknown_session"
+
+
+def test_bad_poses_leave_the_session_unchanged(client):
+    session_id = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
+    client.post(f"/v1/sessions/{session_id}/poses", json={"poses": POSES[:3].tolist()})
+    for bad in ([POSES[3, :20].tolist()], [[[1e9, 0, 0]] * 22], "pose", []):
+        response = client.post(f"/v1/sessions/{session_id}/poses", json={"poses": bad})
+        assert response.status_code == 422
+    assert client.get(f"/v1/sessions/{session_id}").json()["received"] == 3
+
+
+def test_the_same_window_gives_the_same_prediction_everywhere(client, registry):
+    """/v1/predict == session fed pose by pose == websocket == the predictor called directly."""
+    direct_model = registry.resolve(None, 10)
+    rows = POSES.reshape(1, 10, -1).astype(np.float32)
+    direct = direct_model.predict(rows)[0].reshape(10, 22, 3)
+
+    http = np.array(client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()["frames"])
+
+    session_id = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
+    for pose in POSES:
+        answer = client.post(f"/v1/sessions/{session_id}/poses", json={"poses": [pose.tolist()]}).json()
+    session = np.array(answer["prediction"]["frames"])
+
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "horizon": 10})
+        assert ws.receive_json()["type"] == "ready"
+        for seq, pose in enumerate(POSES):
+            ws.send_json({"type": "pose", "seq": seq, "joints": pose.tolist()})
+        message = ws.receive_json()
+    stream = np.array(message["frames"])
+    assert message["seq"] == 9
+    for other in (http, session, stream):
+        np.testing.assert_allclose(other, direct, atol=1e-3)
+
+
+def test_metrics_are_prometheus_text(client):
+    client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10})
+    text = client.get("/metrics").text
+    for name in ("mgcn_requests_total", "mgcn_inference_seconds_bucket", "mgcn_queue_seconds_bucket",
+                 "mgcn_batch_size_bucket", "mgcn_active_sessions", "mgcn_shed_total"):
+        assert name in text
+    assert 'route="/v1/predict",status="200"' in text
+
+
+def test_world_frame_requires_the_full_tree(registry):
+    card = registry.resolve(None, 10).card
+    with pytest.raises(ValueError, match="full-tree"):
+        PoseFormat(frame="world").check(card)

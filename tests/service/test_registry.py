@@ -1,0 +1,30 @@
+import shutil
+
+import pytest
+
+from service.registry import ModelLoadError, ModelRegistry
+from tests.service.conftest import make_settings
+
+
+def test_bundled_models_load_with_defaults_per_horizon(registry):
+    assert registry.horizons() == [10, 25]
+    assert registry.resolve(None, 10).card.horizon == 10
+    assert registry.resolve(None, 25).card.skeleton == "h36m"
+    cmu = next(name for name in registry.models if name.startswith("cmu"))
+    assert registry.resolve(cmu, 10).card.horizon == 25  # a longer model serves a shorter horizon
+    with pytest.raises(KeyError):
+        registry.resolve("nope", 10)
+    with pytest.raises(ValueError, match="predicts 10 frames"):
+        registry.resolve(registry.resolve(None, 10).card.name, 25)
+
+
+def test_a_corrupt_model_file_is_named(tmp_path, models_dir):
+    shutil.copy(next(models_dir.glob("*.onnx")), tmp_path / "good.onnx")
+    (tmp_path / "broken.onnx").write_bytes(b"this is not onnx")
+    with pytest.raises(ModelLoadError, match="broken.onnx"):
+        ModelRegistry.load(make_settings(models_dir=tmp_path))
+
+
+def test_an_empty_models_folder_is_an_error(tmp_path):
+    with pytest.raises(ModelLoadError, match="no \\*.onnx"):
+        ModelRegistry.load(make_settings(models_dir=tmp_path))
