@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import signal
 import sys
 from pathlib import Path
 
@@ -25,6 +26,12 @@ class GracefulServer(uvicorn.Server):
     def __init__(self, config: uvicorn.Config, app) -> None:
         super().__init__(config)
         self.service_app = app
+
+    def handle_exit(self, sig: int, frame) -> None:
+        super().handle_exit(sig, frame)
+        if sig == signal.SIGTERM and sig in self._captured_signals:
+            # uvicorn re-raises captured signals after shutting down; SIGTERM is our normal stop, exit 0
+            self._captured_signals.remove(sig)
 
     async def shutdown(self, sockets=None) -> None:
         await close_streams(self.service_app, CLOSE_GOING_AWAY)
