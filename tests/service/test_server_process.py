@@ -4,52 +4,20 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 
 import httpx
 import numpy as np
-import pytest
 import websockets
 
+from tests.conftest import free_port
 from tests.service.conftest import walking_poses
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def server(models_dir):
-    port = free_port()
-    env = {**os.environ, "MGCN_THREADS": "1"}
-    process = subprocess.Popen([sys.executable, "-m", "service.cli", "--port", str(port), "--models", str(models_dir)],
-                               env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    else:
-        process.kill()
-        pytest.fail(f"server did not become ready: {process.stdout.read()}")
-    yield process, base, port
-    if process.poll() is None:
-        process.kill()
-        process.wait()
-
-
-def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(server):
-    process, base, port = server
+def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server):
+    process, base, port = start_server()
     poses = walking_poses()
     for horizon in (10, 25):
         answer = httpx.post(f"{base}/v1/predict", json={"poses": poses.tolist(), "horizon": horizon}, timeout=10)

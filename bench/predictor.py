@@ -1,0 +1,177 @@
+"""Predictor benchmark: onnxruntime latency and throughput per preset and horizon, against the GEMM peak
+and PyTorch eager measured in the same run, plus optional dynamic INT8 with its MPJPE cost.
+
+    python bench/predictor.py --json bench/results/predictor.json
+
+Not a test: run it on an otherwise idle machine; it prints a markdown table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model import build_model  # noqa: E402
+from model.export import export_onnx  # noqa: E402
+from model.info import cost  # noqa: E402
+
+BATCHES = (1, 8, 32, 64)
+
+
+_GEMM = """
+import statistics, sys, time, numpy as np
+size, repeats = int(sys.argv[1]), int(sys.argv[2])
+a = np.random.default_rng(0).standard_normal((size, size), dtype=np.float32)
+b = np.random.default_rng(1).standard_normal((size, size), dtype=np.float32)
+a @ b
+times = []
+for _ in range(repeats):
+    started = time.perf_counter(); a @ b; times.append(time.perf_counter() - started)
+print(2 * size ** 3 / statistics.median(times) / 1e9)
+"""
+
+
+def gemm_peak_gflops(threads: int, size: int = 2048, repeats: int = 7) -> float:
+    """The numpy float32 GEMM rate on these threads (a fresh process, so the BLAS thread count
+    takes effect): the practical FLOP ceiling of this CPU."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+    result = subprocess.run([sys.executable, "-c", _GEMM, str(size), str(repeats)], env=env,
+                            capture_output=True, text=True, check=True)
+    return float(result.stdout.strip())
+
+
+def session(path: Path, threads: int) -> onnxruntime.InferenceSession:
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1")
+    return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+
+def latencies_ms(run, repeats: int) -> list[float]:
+    for _ in range(max(5, repeats // 10)):
+        run()
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        run()
+        times.append((time.perf_counter() - started) * 1000)
+    return times
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q))
+
+
+def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: Path, peak: float) -> dict:
+    network = build_model(preset, horizon=horizon).eval()
+    path = folder / f"{preset}-t{horizon}.onnx"
+    export_onnx(build_model(preset, horizon=horizon).eval(), path)
+    ort = session(path, threads)
+    flops = cost(preset, horizon)["flops"]
+    row = {"preset": preset, "horizon": horizon, "mflop": flops / 1e6}
+    single = np.random.default_rng(0).normal(scale=300, size=(1, 10, 66)).astype(np.float32)
+    ort_ms = latencies_ms(lambda: ort.run(None, {"poses": single}), repeats)
+    row.update(p50_ms=statistics.median(ort_ms), p99_ms=percentile(ort_ms, 99))
+    torch.set_num_threads(threads)
+    tensor = torch.from_numpy(single)
+    with torch.inference_mode():
+        eager_ms = latencies_ms(lambda: network(tensor), max(20, repeats // 4))
+    row["torch_eager_p50_ms"] = statistics.median(eager_ms)
+    row["ort_speedup_vs_eager"] = row["torch_eager_p50_ms"] / row["p50_ms"]
+    for batch in BATCHES:
+        windows = np.repeat(single, batch, axis=0)
+        times = latencies_ms(lambda: ort.run(None, {"poses": windows}), max(10, repeats // max(1, batch // 4)))
+        seconds = statistics.median(times) / 1000
+        row[f"throughput_b{batch}"] = batch / seconds
+        row[f"gflops_b{batch}"] = flops * batch / seconds / 1e9
+    row["peak_fraction_b32"] = row["gflops_b32"] / peak
+    row["flop_floor_ms"] = flops / (peak * 1e9) * 1000
+    row["p50_over_floor"] = row["p50_ms"] / row["flop_floor_ms"]
+    return row
+
+
+def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> list[dict]:
+    """Dynamic INT8 of each shipped model: latency and the validation MPJPE change (data permitting)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    from model.data import default_data_root, get_dataset, load_split
+    from model.evaluation import evaluate
+
+    rows = []
+    for path in sorted(models_dir.glob("*.onnx")):
+        card = json.loads(path.with_suffix(".json").read_text())
+        quantised = folder / f"{path.stem}.int8.onnx"
+        quantize_dynamic(str(path), str(quantised), weight_type=QuantType.QInt8)
+        row = {"model": card["name"]}
+        single = np.zeros((1, 10, 3 * len(card["skeleton"]["joint_names"])), np.float32)
+        for label, p in (("fp32", path), ("int8", quantised)):
+            s = session(p, threads)
+            row[f"{label}_p50_ms"] = statistics.median(latencies_ms(lambda: s.run(None, {"poses": single}), repeats))
+            spec = get_dataset(card["dataset"])
+            try:
+                sequences = load_split(spec, "val", default_data_root())
+            except FileNotFoundError:
+                continue
+            results = evaluate(lambda x: s.run(None, {"poses": x.astype(np.float32)})[0], spec, sequences,
+                               card["horizon"], ("256",))
+            row[f"{label}_val_mm"] = float(np.mean(list(results["256"]["average"]["model"]["full"].values())))
+        if "int8_val_mm" in row:
+            row["mpjpe_cost_pct"] = 100 * (row["int8_val_mm"] / row["fp32_val_mm"] - 1)
+        row["faster"] = row["int8_p50_ms"] < row["fp32_p50_ms"]
+        rows.append(row)
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["small", "paper"])
+    parser.add_argument("--horizons", nargs="+", type=int, default=[10, 25])
+    parser.add_argument("--threads", type=int, default=os.cpu_count())
+    parser.add_argument("--repeats", type=int, default=300, help="timed runs for batch-1 latency")
+    parser.add_argument("--int8", action="store_true", help="also quantise the shipped models (dynamic INT8)")
+    parser.add_argument("--models", type=Path, default=Path(__file__).resolve().parents[1] / "service" / "models")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+
+    peak = gemm_peak_gflops(args.threads)
+    print(f"numpy float32 GEMM peak on {args.threads} threads: {peak:.1f} GFLOP/s")
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [bench_model(p, h, args.threads, args.repeats, Path(tmp), peak)
+                for p in args.presets for h in args.horizons]
+        int8 = bench_int8(args.models, args.threads, args.repeats, Path(tmp)) if args.int8 else []
+    print("\n| preset | T | MFLOP | p50 ms | p99 ms | eager p50 ms | ORT/eager | pred/s b1 | b8 | b32 | b64 "
+          "| GFLOP/s b32 | % of GEMM peak | p50 / FLOP floor |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['preset']} | {r['horizon']} | {r['mflop']:.0f} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | "
+              f"{r['torch_eager_p50_ms']:.3f} | {r['ort_speedup_vs_eager']:.1f}x | {r['throughput_b1']:.0f} | "
+              f"{r['throughput_b8']:.0f} | {r['throughput_b32']:.0f} | {r['throughput_b64']:.0f} | "
+              f"{r['gflops_b32']:.1f} | {100 * r['peak_fraction_b32']:.0f}% | {r['p50_over_floor']:.2f} |")
+    if int8:
+        print("\n| model | fp32 p50 ms | int8 p50 ms | fp32 val mm | int8 val mm | MPJPE cost |\n|---|---|---|---|---|---|")
+        for r in int8:
+            print(f"| {r['model']} | {r['fp32_p50_ms']:.3f} | {r['int8_p50_ms']:.3f} | {r.get('fp32_val_mm', float('nan')):.2f} | "
+                  f"{r.get('int8_val_mm', float('nan')):.2f} | {r.get('mpjpe_cost_pct', float('nan')):+.2f}% |")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"gemm_peak_gflops": peak, "threads": args.threads, "models": rows,
+                                         "int8": int8}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

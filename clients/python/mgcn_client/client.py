@@ -1,0 +1,329 @@
+"""MotionClient (sync) and AsyncMotionClient (async): the same API, sharing request and response code."""
+
+from __future__ import annotations
+
+import json
+import struct
+import time
+from dataclasses import dataclass
+from typing import AsyncIterator, Iterable, Iterator
+
+import httpx
+import numpy as np
+from websockets.asyncio.client import connect as async_connect
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import connect as sync_connect
+
+from mgcn_client.errors import ServiceError, StreamClosed, from_response, from_stream_message
+
+POSE_HEADER = struct.Struct("<q")
+PREDICTION_HEADER = struct.Struct("<qf")
+RESUMABLE_CLOSE_CODES = {1001, 1006, 1011, 1012, 1013}  # going away, abnormal, error, restart, try later
+
+
+@dataclass(frozen=True)
+class StreamPrediction:
+    seq: int  # the seq of the latest pose in the window it was predicted from
+    frames: np.ndarray  # (horizon, joints, 3)
+    latency_ms: float  # as the server measured it
+
+
+def _options(units, layout, frame) -> dict:
+    return {k: v for k, v in {"units": units, "layout": layout, "frame": frame}.items() if v is not None}
+
+
+def _predict_body(window, horizon, model, options) -> dict:
+    body = {"poses": np.asarray(window, dtype=float).tolist(), "horizon": horizon, **options}
+    return {**body, "model": model} if model else body
+
+
+def _batch_body(windows, horizon, model, options) -> dict:
+    body = {"windows": [{"poses": np.asarray(w, dtype=float).tolist()} for w in windows], "horizon": horizon,
+            **options}
+    return {**body, "model": model} if model else body
+
+
+def _session_body(horizon, model, options) -> dict:
+    return {"horizon": horizon, **options, **({"model": model} if model else {})}
+
+
+def _push_body(poses) -> dict:
+    poses = np.asarray(poses, dtype=float)
+    return {"poses": (poses[None] if poses.ndim == 2 else poses).tolist()}
+
+
+def _pushed(body: dict) -> np.ndarray | None:
+    prediction = body["prediction"]
+    return None if prediction is None else np.asarray(prediction["frames"], dtype=np.float32)
+
+
+def _checked(response: httpx.Response) -> dict | None:
+    if response.status_code == 204:
+        return None
+    try:
+        body = response.json()
+    except ValueError:
+        body = response.text
+    if response.status_code >= 400:
+        raise from_response(response.status_code, body, response.headers.get("retry-after"))
+    return body
+
+
+def _hello(horizon, model, every, encoding, api_key, options) -> str:
+    body = {"type": "hello", "horizon": horizon, "every": every, "encoding": encoding, **options}
+    if model:
+        body["model"] = model
+    if api_key:
+        body["api_key"] = api_key
+    return json.dumps(body)
+
+
+def _encode_pose(seq: int, pose: np.ndarray, encoding: str) -> str | bytes:
+    if encoding == "f32":
+        return POSE_HEADER.pack(seq) + np.asarray(pose, dtype="<f4").tobytes()
+    return json.dumps({"type": "pose", "seq": seq, "joints": np.asarray(pose, dtype=float).tolist()})
+
+
+def _decode(message: str | bytes, frames_shape: list[int]) -> StreamPrediction | None:
+    """A prediction, None for other messages; error messages raise."""
+    if isinstance(message, bytes):
+        seq, latency_ms = PREDICTION_HEADER.unpack_from(message)
+        frames = np.frombuffer(message, "<f4", offset=PREDICTION_HEADER.size).reshape(frames_shape)
+        return StreamPrediction(seq, frames, latency_ms)
+    body = json.loads(message)
+    if body.get("type") == "prediction":
+        return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"])
+    if body.get("type") == "error":
+        raise from_stream_message(body)
+    return None
+
+
+def _ready(message: str | bytes) -> dict:
+    body = json.loads(message)
+    if body.get("type") == "error":
+        raise from_stream_message(body)
+    if body.get("type") != "ready":
+        raise StreamClosed("protocol_error", f"expected ready, got {body.get('type')!r}")
+    return body
+
+
+class _Base:
+    def __init__(self, base_url: str, api_key: str | None, units: str | None, layout: str | None,
+                 frame: str | None) -> None:
+        self.base_url = base_url.rstrip("/")
+        self.ws_url = self.base_url.replace("http", "ws", 1) + "/v1/stream"
+        self.api_key = api_key
+        self.options = _options(units, layout, frame)
+        self.headers = {"X-API-Key": api_key} if api_key else {}
+
+
+class MotionClient(_Base):
+    """Synchronous client. Poses are numpy arrays (frames, joints, 3) in the client's units and layout."""
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
+                 units: str | None = None, layout: str | None = None, frame: str | None = None,
+                 timeout: float = 10.0) -> None:
+        super().__init__(base_url, api_key, units, layout, frame)
+        self.http = httpx.Client(base_url=self.base_url, headers=self.headers, timeout=timeout)
+
+    def __enter__(self) -> "MotionClient":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.http.close()
+
+    def models(self) -> list[dict]:
+        return _checked(self.http.get("/v1/models"))["models"]
+
+    def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
+        """(10, joints, 3) -> (horizon, joints, 3)."""
+        body = _checked(self.http.post("/v1/predict", json=_predict_body(window, horizon, model, self.options)))
+        return np.asarray(body["frames"], dtype=np.float32)
+
+    def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
+        """(n, 10, joints, 3) -> (n, horizon, joints, 3), in one model call on the server."""
+        body = _checked(self.http.post("/v1/predict/batch", json=_batch_body(windows, horizon, model, self.options)))
+        return np.asarray(body["predictions"], dtype=np.float32)
+
+    def session(self, horizon: int = 10, model: str | None = None) -> "Session":
+        body = _checked(self.http.post("/v1/sessions", json=_session_body(horizon, model, self.options)))
+        return Session(self, body["session_id"], body["horizon"])
+
+    def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None, every: int = 1,
+               encoding: str = "f32", fps: float | None = None, reconnect: int = 3,
+               drain_s: float = 2.0) -> Iterator[StreamPrediction]:
+        """Sends poses one by one (paced at `fps` if given) and yields predictions as they arrive.
+
+        A dropped connection is resumed up to `reconnect` times: a new hello, and the last 10 poses
+        sent again so the window is full at once.
+        """
+        history: list[tuple[int, np.ndarray]] = []
+        attempts = 0
+        iterator = enumerate(poses)
+        while True:
+            try:
+                with sync_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
+                    ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
+                    shape = _ready(ws.recv(timeout=10))["frames_shape"]
+                    for seq, pose in history[-10:]:
+                        ws.send(_encode_pose(seq, pose, encoding))
+                    started, sent = time.perf_counter(), 0  # pacing restarts with each connection
+                    for seq, pose in iterator:
+                        if fps:
+                            time.sleep(max(0.0, started + sent / fps - time.perf_counter()))
+                            sent += 1
+                        history = (history + [(seq, np.asarray(pose))])[-10:]
+                        ws.send(_encode_pose(seq, pose, encoding))
+                        while (message := _poll(ws, 0)) is not None:
+                            if (prediction := _decode(message, shape)) is not None:
+                                yield prediction
+                    deadline = time.perf_counter() + drain_s
+                    while (message := _poll(ws, max(0.0, deadline - time.perf_counter()))) is not None:
+                        if (prediction := _decode(message, shape)) is not None:
+                            yield prediction
+                    return
+            except ConnectionClosed as closed:
+                code = closed.rcvd.code if closed.rcvd else 1006
+                attempts += 1
+                if code not in RESUMABLE_CLOSE_CODES or attempts > reconnect:
+                    raise StreamClosed("stream_closed", f"closed with code {code}") from None
+                time.sleep(min(2.0, 0.2 * 2**attempts))
+            except OSError as error:
+                attempts += 1
+                if attempts > reconnect:
+                    raise StreamClosed("connection_failed", str(error)) from None
+                time.sleep(min(2.0, 0.2 * 2**attempts))
+
+
+def _poll(ws, timeout: float):
+    try:
+        return ws.recv(timeout=timeout)
+    except TimeoutError:
+        return None
+
+
+class Session:
+    """A server-side sliding window: push poses, get a prediction once 10 are buffered."""
+
+    def __init__(self, client: MotionClient, session_id: str, horizon: int) -> None:
+        self.client, self.session_id, self.horizon = client, session_id, horizon
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def push(self, poses: np.ndarray) -> np.ndarray | None:
+        """(n, joints, 3) or (joints, 3) new poses -> (horizon, joints, 3) once the window is full, else None."""
+        return _pushed(_checked(self.client.http.post(f"/v1/sessions/{self.session_id}/poses",
+                                                      json=_push_body(poses))))
+
+    def info(self) -> dict:
+        return _checked(self.client.http.get(f"/v1/sessions/{self.session_id}"))
+
+    def close(self) -> None:
+        try:
+            _checked(self.client.http.delete(f"/v1/sessions/{self.session_id}"))
+        except ServiceError as error:
+            if error.code != "unknown_session":  # already expired: nothing left to close
+                raise
+
+
+class AsyncMotionClient(_Base):
+    """The same API as MotionClient, for asyncio code."""
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
+                 units: str | None = None, layout: str | None = None, frame: str | None = None,
+                 timeout: float = 10.0) -> None:
+        super().__init__(base_url, api_key, units, layout, frame)
+        self.http = httpx.AsyncClient(base_url=self.base_url, headers=self.headers, timeout=timeout)
+
+    async def __aenter__(self) -> "AsyncMotionClient":
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        await self.http.aclose()
+
+    async def models(self) -> list[dict]:
+        return _checked(await self.http.get("/v1/models"))["models"]
+
+    async def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
+        body = _checked(await self.http.post("/v1/predict", json=_predict_body(window, horizon, model, self.options)))
+        return np.asarray(body["frames"], dtype=np.float32)
+
+    async def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
+        body = _checked(await self.http.post("/v1/predict/batch",
+                                             json=_batch_body(windows, horizon, model, self.options)))
+        return np.asarray(body["predictions"], dtype=np.float32)
+
+    async def session(self, horizon: int = 10, model: str | None = None) -> "AsyncSession":
+        body = _checked(await self.http.post("/v1/sessions", json=_session_body(horizon, model, self.options)))
+        return AsyncSession(self, body["session_id"], body["horizon"])
+
+    async def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None,
+                     every: int = 1, encoding: str = "f32", fps: float | None = None,
+                     drain_s: float = 2.0) -> AsyncIterator[StreamPrediction]:
+        """Sends poses (paced at `fps` if given) and yields predictions as they arrive."""
+        import asyncio
+
+        async with async_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
+            await ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
+            shape = _ready(await asyncio.wait_for(ws.recv(), 10))["frames_shape"]
+            received: asyncio.Queue = asyncio.Queue()
+
+            async def reader() -> None:
+                try:
+                    async for message in ws:
+                        await received.put(message)
+                except ConnectionClosed:
+                    pass
+                await received.put(None)
+
+            task = asyncio.create_task(reader())
+            started = time.perf_counter()
+            try:
+                for seq, pose in enumerate(poses):
+                    if fps:
+                        await asyncio.sleep(max(0.0, started + seq / fps - time.perf_counter()))
+                    await ws.send(_encode_pose(seq, pose, encoding))
+                    while not received.empty():
+                        message = received.get_nowait()
+                        if message is None:
+                            raise StreamClosed("stream_closed", "the server closed the stream")
+                        if (prediction := _decode(message, shape)) is not None:
+                            yield prediction
+                deadline = time.perf_counter() + drain_s
+                while (remaining := deadline - time.perf_counter()) > 0:
+                    try:
+                        message = await asyncio.wait_for(received.get(), remaining)
+                    except asyncio.TimeoutError:
+                        break
+                    if message is None:
+                        break
+                    if (prediction := _decode(message, shape)) is not None:
+                        yield prediction
+            finally:
+                task.cancel()
+
+
+class AsyncSession:
+    def __init__(self, client: AsyncMotionClient, session_id: str, horizon: int) -> None:
+        self.client, self.session_id, self.horizon = client, session_id, horizon
+
+    async def push(self, poses: np.ndarray) -> np.ndarray | None:
+        return _pushed(_checked(await self.client.http.post(f"/v1/sessions/{self.session_id}/poses",
+                                                            json=_push_body(poses))))
+
+    async def close(self) -> None:
+        try:
+            _checked(await self.client.http.delete(f"/v1/sessions/{self.session_id}"))
+        except ServiceError as error:
+            if error.code != "unknown_session":
+                raise

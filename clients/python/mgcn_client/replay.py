@@ -1,0 +1,115 @@
+"""mgcn-replay: stream a real recording to a running service and score its live predictions.
+
+At the recording's frame rate (or as fast as possible), pose by pose over the websocket; at the end,
+MPJPE of each prediction against what really happened next, at 80..1000 ms, and the latency the
+client saw. The end-to-end check that the deployed service predicts what the offline evaluation says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mgcn_client.client import MotionClient
+
+HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
+
+
+def load_recording(path: Path, dataset: str | None, joints: int) -> np.ndarray:
+    """(frames, joints, 3) positions in mm at 25 fps, in the model's joint order.
+
+    `.npy` files are taken as they are; exp-map text files go through the project's loaders
+    (the same FK, downsampling and joint selection as training).
+    """
+    if path.suffix == ".npy":
+        positions = np.load(path)
+        if positions.ndim != 3 or positions.shape[1:] != (joints, 3):
+            sys.exit(f"{path}: expected an array (frames, {joints}, 3), got {positions.shape}")
+        return positions.astype(np.float32)
+    try:
+        from model.data import get_dataset
+        from model.data.expmap_text import load_positions
+    except ImportError:
+        sys.exit("exp-map files need the project's loaders (pip install the mgcn-motion package); or pass a .npy")
+    spec = get_dataset(dataset or ("cmu" if joints == 25 else "h36m"))
+    return load_positions(path, spec.skeleton)[:, list(spec.skeleton.used_joints)]
+
+
+def score(recording: np.ndarray, predictions: dict[int, np.ndarray], fps: int) -> dict[int, float]:
+    """Mean joint error (mm) per horizon over every prediction whose true future is in the recording."""
+    errors: dict[int, list[float]] = {ms: [] for ms in HORIZONS_MS}
+    for seq, frames in predictions.items():
+        for ms in HORIZONS_MS:
+            step = ms * fps // 1000
+            if step <= len(frames) and seq + step < len(recording):
+                errors[ms].append(float(np.linalg.norm(frames[step - 1] - recording[seq + step], axis=-1).mean()))
+    return {ms: float(np.mean(v)) for ms, v in errors.items() if v}
+
+
+def progress(done: int, total: int) -> None:
+    width = 30
+    filled = width * done // max(total, 1)
+    sys.stderr.write(f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total} poses")
+    sys.stderr.flush()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="mgcn-replay", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("recording", type=Path, help="H3.6M/CMU exp-map text (.txt, .txt.gz) or .npy positions")
+    parser.add_argument("--url", default="http://127.0.0.1:8000", help="service base URL")
+    parser.add_argument("--model", help="model name (default: the service's default for the horizon)")
+    parser.add_argument("--horizon", type=int, default=10)
+    parser.add_argument("--dataset", choices=["h36m", "cmu"], help="for exp-map files (default: from the model)")
+    parser.add_argument("--speed", type=float, default=1.0, help="playback speed: 1 = the recording's frame rate")
+    parser.add_argument("--fast", action="store_true", help="as fast as possible (the server then skips to the "
+                                                            "newest window instead of answering every pose)")
+    parser.add_argument("--frames", type=int, help="replay only the first N frames")
+    parser.add_argument("--api-key")
+    args = parser.parse_args(argv)
+
+    with MotionClient(args.url, args.api_key) as client:
+        models = {m["name"]: m for m in client.models()}
+        model_name = args.model or next((m["name"] for m in models.values()
+                                         if args.horizon in m["horizons"] and m["dataset"] == (args.dataset or "h36m")),
+                                        None) or next(iter(models))
+        card = models[model_name]
+        recording = load_recording(args.recording, args.dataset or card["dataset"], len(card["skeleton"]["joint_names"]))
+        if args.frames:
+            recording = recording[:args.frames]
+        predictions: dict[int, np.ndarray] = {}
+        sent_at: dict[int, float] = {}
+        latencies: list[float] = []
+
+        def timed_poses():
+            for seq, pose in enumerate(recording):
+                sent_at[seq] = time.perf_counter()
+                if seq % 25 == 0:
+                    progress(seq, len(recording))
+                yield pose
+
+        started = time.perf_counter()
+        for prediction in client.stream(timed_poses(), args.horizon, model_name, encoding="f32",
+                                        fps=None if args.fast else card["fps"] * args.speed):
+            latencies.append((time.perf_counter() - sent_at[prediction.seq]) * 1000)
+            predictions[prediction.seq] = prediction.frames
+        progress(len(recording), len(recording))
+        sys.stderr.write("\n")
+    elapsed = time.perf_counter() - started
+    errors = score(recording, predictions, card["fps"])
+    expected = max(0, len(recording) - card["input_frames"] + 1)
+    print(f"{args.recording.name}: {len(recording)} poses in {elapsed:.1f} s with {model_name}, "
+          f"{len(predictions)}/{expected} predictions")
+    print("| horizon | " + " | ".join(f"{ms} ms" for ms in errors) + " |")
+    print("|---|" + "---|" * len(errors))
+    print("| MPJPE mm | " + " | ".join(f"{v:.1f}" for v in errors.values()) + " |")
+    if latencies:
+        print(f"client-side latency: p50 {np.percentile(latencies, 50):.2f} ms, p99 {np.percentile(latencies, 99):.2f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,131 @@
+"""The Python client against the real service on loopback."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import numpy as np
+import pytest
+
+from mgcn_client import AsyncMotionClient, InvalidRequest, MotionClient, NotFound, StreamClosed, Unauthorized
+from mgcn_client.replay import main as replay
+from service.app import WEB_DIR
+from tests.service.conftest import walking_poses
+
+CLIP = np.array(json.loads((WEB_DIR / "clip_cmu_walking.json").read_text())["frames"], dtype=np.float32)
+
+
+def test_sync_client_end_to_end(start_server):
+    _, base, _ = start_server()
+    window = walking_poses()
+    with MotionClient(base) as client:
+        assert {m["name"] for m in client.models()} >= {"h36m-small-t10", "h36m-small-t25"}
+        future = client.predict(window, horizon=25)
+        assert future.shape == (25, 22, 3)
+        batch = client.predict_batch(np.stack([window, window + 5]), horizon=10)
+        assert batch.shape == (2, 10, 22, 3)
+        with client.session(horizon=10) as session:
+            assert session.push(window[:9]) is None
+            np.testing.assert_allclose(session.push(window[9]), batch[0], atol=1e-3)
+        with pytest.raises(InvalidRequest) as error:
+            client.predict(window[:5])
+        assert error.value.code == "invalid_poses" and error.value.status == 422
+        with pytest.raises(NotFound):
+            client.predict(window, model="nope")
+        paced = list(client.stream(CLIP[:30], horizon=25, model="cmu-small-t25", encoding="f32", fps=50))
+        as_fast_as_possible = list(client.stream(CLIP[:30], horizon=25, model="cmu-small-t25", encoding="json"))
+    assert [p.seq for p in paced] == list(range(9, 30)) and paced[0].frames.shape == (25, 25, 3)
+    # unpaced, the server skips to the newest window instead of queueing: the last pose is always answered
+    assert as_fast_as_possible[-1].seq == 29 and len(as_fast_as_possible) <= 21
+    np.testing.assert_allclose(as_fast_as_possible[-1].frames, paced[-1].frames, atol=1e-3)
+
+
+def test_async_client(start_server):
+    _, base, _ = start_server()
+
+    async def run():
+        async with AsyncMotionClient(base) as client:
+            future = await client.predict(walking_poses(), horizon=10)
+            session = await client.session(horizon=10)
+            assert await session.push(walking_poses()[:9]) is None
+            await session.close()
+            streamed = [p async for p in client.stream(CLIP[:15], horizon=10, model="cmu-small-t25", fps=50)]
+            return future, streamed
+
+    future, streamed = asyncio.run(run())
+    assert future.shape == (10, 22, 3)
+    assert [p.seq for p in streamed] == list(range(9, 15)) and streamed[0].frames.shape == (10, 25, 3)
+
+
+def test_api_key_and_typed_errors(start_server):
+    _, base, _ = start_server(MGCN_API_KEY="k3y")
+    with MotionClient(base) as anonymous:
+        with pytest.raises(Unauthorized):
+            anonymous.models()
+        with pytest.raises((Unauthorized, StreamClosed)):
+            list(anonymous.stream(CLIP[:12], horizon=10, model="cmu-small-t25"))
+    with MotionClient(base, api_key="k3y") as client:
+        assert client.models()
+        assert len(list(client.stream(CLIP[:12], horizon=10, model="cmu-small-t25", fps=50))) == 3
+
+
+def test_stream_resumes_after_the_server_restarts(start_server, tmp_path):
+    """A stream dropped by a restart reconnects and carries on with a full window at once."""
+    process, base, port = start_server()
+    poses = list(CLIP[:40])
+
+    def poses_with_a_restart():
+        for seq, pose in enumerate(poses):
+            if seq == 20:
+                process.terminate()
+                process.wait(timeout=15)
+                restarted.append(start_server_on(port))
+            yield pose
+
+    restarted: list = []
+
+    def start_server_on(fixed_port):
+        import os
+        import subprocess
+        import sys
+        import time
+
+        import httpx
+
+        from service.settings import BUNDLED_MODELS
+        new = subprocess.Popen([sys.executable, "-m", "service.cli", "--port", str(fixed_port), "--models",
+                                str(BUNDLED_MODELS)], env={**os.environ, "MGCN_THREADS": "1"},
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for _ in range(300):
+            try:
+                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        return new
+
+    try:
+        with MotionClient(base) as client:
+            seqs = [p.seq for p in client.stream(poses_with_a_restart(), horizon=10, model="cmu-small-t25",
+                                                 fps=50, reconnect=5)]
+    finally:
+        for new in restarted:
+            new.terminate()
+            new.wait(timeout=15)
+    assert restarted and seqs[-1] == 39
+    after = [s for s in seqs if s >= 20]
+    # the resent window is full at once: the first answer after the restart needs no 10 new poses
+    assert len(after) >= 5 and after[0] <= 22
+
+
+def test_replay_scores_a_recording(start_server, tmp_path, capsys):
+    _, base, _ = start_server()
+    recording = tmp_path / "walking.npy"
+    np.save(recording, CLIP)
+    replay([str(recording), "--url", base, "--model", "cmu-small-t25", "--horizon", "25", "--speed", "3"])
+    out = capsys.readouterr().out
+    answered = int(out.split(" predictions")[0].split(", ")[-1].split("/")[0])
+    assert "/171 predictions" in out and answered >= 160 and "| MPJPE mm |" in out and "p99" in out
+    mpjpe = [float(v) for v in out.split("| MPJPE mm |")[1].split("\n")[0].strip(" |").split("|")]
+    assert len(mpjpe) == 6 and all(0 < v < 300 for v in mpjpe) and mpjpe == sorted(mpjpe[:4]) + mpjpe[4:]
