@@ -9,6 +9,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -123,8 +124,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(http.metrics)
     app.include_router(http.api)
     app.include_router(ws.router)
-    if WEB_DIR.is_dir():
-        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="demo")
+    if WEB_DIR.is_dir():  # the demo page at / and its files under /web (a mount at / would shadow 405s)
+        app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
+
+        @app.get("/", include_in_schema=False)
+        def demo_page() -> FileResponse:
+            return FileResponse(WEB_DIR / "index.html")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(AccessLogMiddleware)
     return app

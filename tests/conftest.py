@@ -1,4 +1,4 @@
-"""Shared fixtures: the real data folder when present, else a clear skip."""
+"""Shared fixtures: the real data folder (or a clear skip), the shipped models, the app, a real server."""
 
 from __future__ import annotations
 
@@ -10,10 +10,14 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from model.data import default_data_root
-from service.settings import BUNDLED_MODELS
+from service.app import create_app
+from service.registry import ModelRegistry
+from service.settings import BUNDLED_MODELS, Settings
 
 DATA_ROOT = default_data_root()
 REFERENCE = DATA_ROOT / "reference"
@@ -37,30 +41,77 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def _start_process(models_dir: Path = BUNDLED_MODELS, **env: str):
+    """mgcn-serve as a real process on a free loopback port, once ready: (process, base_url, port).
+
+    Its log goes to a file: an unread pipe would fill up and block the server mid-test.
+    """
+    import tempfile
+
+    port = free_port()
+    log = tempfile.NamedTemporaryFile(prefix="mgcn-serve-", suffix=".log", delete=False)
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "--port", str(port), "--models", str(models_dir)],
+        env={**os.environ, "MGCN_THREADS": "1", **env}, stdout=log, stderr=subprocess.STDOUT, text=True)
+    process.log_path = log.name
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and process.poll() is None:
+        try:
+            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
+                return process, base, port
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    process.kill()
+    pytest.fail(f"server did not become ready: {Path(log.name).read_text()[-3000:]}")
+
+
+def _stop_process(process: subprocess.Popen) -> None:
+    if process.poll() is None:
+        process.kill()
+        process.wait()
+    Path(process.log_path).unlink(missing_ok=True)
+
+
 @pytest.fixture
 def start_server():
-    """Starts mgcn-serve as a real process on a free loopback port; returns (process, base_url, port)."""
+    """A factory of real server processes, all stopped after the test."""
     processes = []
 
     def start(models_dir: Path = BUNDLED_MODELS, **env: str):
-        port = free_port()
-        process = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "--port", str(port), "--models", str(models_dir)],
-            env={**os.environ, "MGCN_THREADS": "1", **env}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        processes.append(process)
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and process.poll() is None:
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    return process, base, port
-            except httpx.HTTPError:
-                time.sleep(0.2)
-        process.kill()
-        pytest.fail(f"server did not become ready: {process.stdout.read()}")
+        started = _start_process(models_dir, **env)
+        processes.append(started[0])
+        return started
 
     yield start
     for process in processes:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
+        _stop_process(process)
+
+
+@pytest.fixture(scope="session")
+def models_dir():
+    assert list(BUNDLED_MODELS.glob("*.onnx")), "the bundled models are missing from service/models"
+    return BUNDLED_MODELS
+
+
+def make_settings(**overrides) -> Settings:
+    return Settings(**{"threads": 1, **overrides})
+
+
+@pytest.fixture(scope="session")
+def registry(models_dir) -> ModelRegistry:
+    return ModelRegistry.load(make_settings(models_dir=models_dir))
+
+
+@pytest.fixture
+def client(models_dir):
+    with TestClient(create_app(make_settings(models_dir=models_dir))) as test_client:
+        yield test_client
+
+
+def walking_poses(frames: int = 10, joints: int = 22, seed: int = 0) -> np.ndarray:
+    """A plausible moving pose sequence (mm): a fixed pose plus a smooth per-joint drift."""
+    rng = np.random.default_rng(seed)
+    base = rng.normal(scale=300, size=(1, joints, 3))
+    drift = rng.normal(scale=8, size=(1, joints, 3))
+    return base + drift * np.arange(frames)[:, None, None]

@@ -11,6 +11,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+from starlette.routing import Match
 
 log = logging.getLogger(__name__)
 
@@ -53,8 +54,10 @@ class ServiceError(Exception):
         return {"error": {"code": self.code.value, "message": self.message, "details": self.details}}
 
 
-def error_response(error: ServiceError) -> Response:
-    headers = {"Retry-After": str(RETRY_AFTER_S[error.code])} if error.code in RETRY_AFTER_S else None
+def error_response(error: ServiceError, headers: dict | None = None) -> Response:
+    headers = dict(headers or {})
+    if error.code in RETRY_AFTER_S:
+        headers["Retry-After"] = str(RETRY_AFTER_S[error.code])
     return Response(orjson.dumps(error.body()), status_code=STATUS[error.code], media_type="application/json",
                     headers=headers)
 
@@ -63,6 +66,16 @@ def _validation_details(error: RequestValidationError) -> list[dict]:
     """Where and what, without echoing the (possibly huge) input back."""
     return [{"loc": list(e.get("loc", ())), "msg": e.get("msg", ""), "type": e.get("type", "")}
             for e in error.errors()[:20]]
+
+
+def _allowed_methods(request: Request) -> list[str]:
+    """Every method of every route on this path (Starlette names only the first route's)."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        match, _ = route.matches(request.scope)  # PARTIAL: the path matches, the method does not
+        if match != Match.NONE and getattr(route, "methods", None):
+            methods |= set(route.methods)
+    return sorted(methods)
 
 
 def install_error_handlers(app: FastAPI) -> None:
@@ -79,7 +92,10 @@ def install_error_handlers(app: FastAPI) -> None:
     async def _http_error(request: Request, error: StarletteHTTPException) -> Response:
         code = {404: ErrorCode.not_found, 405: ErrorCode.method_not_allowed,
                 413: ErrorCode.payload_too_large}.get(error.status_code, ErrorCode.invalid_request)
-        return error_response(ServiceError(code, str(error.detail)))
+        headers = dict(error.headers or {})
+        if error.status_code == 405:
+            headers["Allow"] = ", ".join(_allowed_methods(request))
+        return error_response(ServiceError(code, str(error.detail)), headers)
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, error: Exception) -> Response:

@@ -13,7 +13,7 @@ from starlette.responses import Response
 
 from service.api.errors import ErrorCode, ServiceError
 from service.api.schemas import (
-    Health, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
+    ErrorBody, Health, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
     SessionCreate, SessionCreated, SessionInfo, SessionPoses,
 )
 from service.api.security import require_api_key
@@ -43,7 +43,11 @@ def _format(body) -> PoseFormat:
 
 
 health = APIRouter()
-api = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)])
+_ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in (
+    (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
+    (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
+    (500, "inference failed"), (503, "not ready"))}
+api = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
 metrics = APIRouter(dependencies=[Depends(require_api_key)])
 
 

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-Pose = list[list[float]]  # [joints][3]
+Point = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z")]
+Pose = Annotated[list[Point], Field(min_length=1, max_length=64, description="[joints][3]")]
+Window = Annotated[list[Pose], Field(min_length=10, max_length=10, description="exactly 10 poses, oldest first")]
 
 
 class PoseOptions(BaseModel):
@@ -20,14 +22,14 @@ class PoseOptions(BaseModel):
 
 
 class PredictRequest(PoseOptions):
-    poses: list[Pose] = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
+    poses: Window = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
     horizon: int | None = Field(None, ge=1, le=100, description="future frames (10 = 400 ms, 25 = 1 s)")
     model: str | None = Field(None, max_length=100, description="model name; default: the one for the horizon")
 
 
 class BatchWindow(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    poses: list[Pose]
+    poses: Window
 
 
 class PredictBatchRequest(PoseOptions):
@@ -68,7 +70,7 @@ class SessionCreated(BaseModel):
 
 class SessionPoses(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    poses: list[Pose] = Field(..., min_length=1, description="1..n new poses, oldest first")
+    poses: list[Pose] = Field(..., min_length=1, max_length=250, description="1..n new poses, oldest first")
 
 
 class SessionAppended(BaseModel):
@@ -108,3 +110,13 @@ class ModelList(BaseModel):
 class Health(BaseModel):
     status: str
     detail: str | None = None
+
+
+class ErrorDetail(BaseModel):
+    code: str = Field(..., description="machine-readable, e.g. invalid_poses, unknown_session, overloaded")
+    message: str
+    details: Any = None
+
+
+class ErrorBody(BaseModel):
+    error: ErrorDetail

@@ -64,7 +64,7 @@ async function loadFile(file) {
 }
 
 async function loadBundledClip() {
-  const body = await (await fetch("clip_cmu_walking.json")).json();
+  const body = await (await fetch("/web/clip_cmu_walking.json")).json();
   clip = { name: body.name, frames: body.frames, parents: body.parents, box: viewBox(body.frames) };
   $("clipname").textContent = body.name;
 }

@@ -11,7 +11,7 @@ import pytest
 from mgcn_client import AsyncMotionClient, InvalidRequest, MotionClient, NotFound, StreamClosed, Unauthorized
 from mgcn_client.replay import main as replay
 from service.app import WEB_DIR
-from tests.service.conftest import walking_poses
+from tests.conftest import walking_poses
 
 CLIP = np.array(json.loads((WEB_DIR / "clip_cmu_walking.json").read_text())["frames"], dtype=np.float32)
 
@@ -30,7 +30,7 @@ def test_sync_client_end_to_end(start_server):
             np.testing.assert_allclose(session.push(window[9]), batch[0], atol=1e-3)
         with pytest.raises(InvalidRequest) as error:
             client.predict(window[:5])
-        assert error.value.code == "invalid_poses" and error.value.status == 422
+        assert error.value.code == "invalid_request" and error.value.status == 422
         with pytest.raises(NotFound):
             client.predict(window, model="nope")
         paced = list(client.stream(CLIP[:30], horizon=25, model="cmu-small-t25", encoding="f32", fps=50))

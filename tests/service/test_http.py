@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from service.frames import PoseFormat
-from tests.service.conftest import walking_poses
+from tests.conftest import walking_poses
 
 POSES = walking_poses()
 
@@ -69,7 +69,7 @@ def test_batch_is_one_call_and_equals_single_predictions(client):
 
 
 @pytest.mark.parametrize("payload, status, code", [
-    ({"poses": POSES[:9].tolist()}, 422, "invalid_poses"),
+    ({"poses": POSES[:9].tolist()}, 422, "invalid_request"),
     ({"poses": POSES[:, :21].tolist()}, 422, "invalid_poses"),
     ({"poses": [[[float("nan")] * 3] * 22] * 10}, 422, "invalid_poses"),
     ({"poses": (POSES * 1e6).tolist()}, 422, "invalid_poses"),

@@ -3,7 +3,7 @@ import shutil
 import pytest
 
 from service.registry import ModelLoadError, ModelRegistry
-from tests.service.conftest import make_settings
+from tests.conftest import make_settings
 
 
 def test_bundled_models_load_with_defaults_per_horizon(registry):

@@ -13,7 +13,7 @@ import numpy as np
 import websockets
 
 from tests.conftest import free_port
-from tests.service.conftest import walking_poses
+from tests.conftest import walking_poses
 
 
 def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server):

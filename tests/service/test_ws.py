@@ -6,7 +6,7 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from service.app import create_app
-from tests.service.conftest import make_settings, walking_poses
+from tests.conftest import make_settings, walking_poses
 
 POSES = walking_poses(30)
 

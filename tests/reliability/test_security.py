@@ -1,0 +1,45 @@
+"""Security: API key on every route but the health checks, loopback by default, unguessable sessions."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+
+from service.app import create_app
+from service.settings import Settings
+from tests.conftest import make_settings, walking_poses
+
+PROTECTED = [("get", "/v1/models"), ("post", "/v1/predict"), ("post", "/v1/predict/batch"),
+             ("post", "/v1/sessions"), ("get", "/v1/sessions/abc"), ("delete", "/v1/sessions/abc"),
+             ("post", "/v1/sessions/abc/poses"), ("get", "/metrics")]
+
+
+def test_every_route_but_health_needs_the_key(models_dir):
+    with TestClient(create_app(make_settings(models_dir=models_dir, api_key="s3cret"))) as client:
+        assert client.get("/healthz").status_code == 200 and client.get("/readyz").status_code == 200
+        for method, path in PROTECTED:
+            for headers in ({}, {"X-API-Key": "wrong"}, {"Authorization": "Bearer wrong"}):
+                response = client.request(method, path, headers=headers, json={})
+                assert response.status_code == 401, (method, path, headers)
+                assert response.json()["error"]["code"] == "unauthorized"
+        assert client.get("/v1/models", headers={"X-API-Key": "s3cret"}).status_code == 200
+        assert client.get("/v1/models", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        window = {"poses": walking_poses().tolist(), "horizon": 10}
+        assert client.post("/v1/predict", json=window, headers={"X-API-Key": "s3cret"}).status_code == 200
+
+
+def test_defaults_bind_loopback_and_limit_bodies():
+    settings = Settings()
+    assert settings.host == "127.0.0.1"
+    assert settings.api_key is None and settings.max_body_bytes <= 1_000_000
+
+
+def test_session_ids_are_random_128_bit(client):
+    ids = {client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"] for _ in range(50)}
+    assert len(ids) == 50 and all(len(i) == 32 and int(i, 16) >= 0 for i in ids)
+
+
+def test_the_api_key_is_not_in_any_response_or_the_settings_repr(models_dir):
+    settings = make_settings(models_dir=models_dir, api_key="s3cret")
+    assert "s3cret" not in repr(settings)
+    with TestClient(create_app(settings)) as client:
+        assert "s3cret" not in client.get("/v1/models", headers={"X-API-Key": "s3cret"}).text
