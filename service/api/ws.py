@@ -246,8 +246,9 @@ class StreamConnection:
         card, fmt = session.model.card, session.pose_format
         values = 3 * fmt.joints_in(card)
         if len(data) != BINARY_HEADER.size + 4 * values:
-            self.outbox.put_control(_error(ErrorCode.invalid_poses,
-                                           f"binary pose must be {BINARY_HEADER.size + 4 * values} bytes"))
+            self.outbox.put_control(_error(
+                ErrorCode.invalid_poses, f"binary pose must be {BINARY_HEADER.size + 4 * values} bytes "
+                                         f"(int64 seq, {values} float32), got {len(data)}"))
             return
         (seq,) = BINARY_HEADER.unpack_from(data)
         pose = np.frombuffer(data, dtype="<f4", offset=BINARY_HEADER.size).reshape(1, -1, 3)

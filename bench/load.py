@@ -1,0 +1,210 @@
+"""Load generator: N websocket sessions streaming poses at 25 fps, plus HTTP predictions, on loopback.
+
+    python bench/load.py --sessions 50 --duration 30            # one run
+    python bench/load.py --sweep 10 20 30 40 50 60 --duration 20 # the largest N with p99 < 40 ms, no errors
+    python bench/load.py --sessions 40 --duration 600 --rss-every 10  # soak
+
+Starts mgcn-serve itself (loopback only), bounded in count and time, and stops by itself. Reports
+end-to-end latency (pose sent -> its prediction received), predictions/s, dropped and late
+predictions, errors, the server's RSS over time and its CPU time per message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import websockets
+
+ROOT = Path(__file__).resolve().parents[1]
+POSE = struct.Struct("<q")
+PREDICTION = struct.Struct("<qf")
+FPS = 25
+LATE_MS = 40.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(port: int, model: str, threads: int, extra_env: dict) -> subprocess.Popen:
+    env = {**os.environ, "MGCN_THREADS": str(threads), "MGCN_LOG_LEVEL": "warning",
+           "MGCN_MAX_SESSIONS": "10000", **extra_env}
+    log = tempfile.TemporaryFile()
+    process = subprocess.Popen([sys.executable, "-m", "service.cli", "--port", str(port)], cwd=ROOT, env=env,
+                               stdout=log, stderr=subprocess.STDOUT)
+    for _ in range(300):
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
+                return process
+        except httpx.HTTPError:
+            time.sleep(0.1)
+    process.kill()
+    raise SystemExit("server did not start")
+
+
+def process_stats(pid: int) -> tuple[float, float]:
+    """(RSS MiB, user+system CPU seconds) of a process, from /proc."""
+    rss_kb = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                  if line.startswith("VmRSS"))
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return rss_kb / 1024, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+async def stream_session(port: int, model: str, joints: int, duration: float, stats: dict, start_at: float) -> None:
+    rng = np.random.default_rng(int(start_at * 1e6) % 2**32)
+    base = rng.normal(scale=300, size=(joints, 3)).astype(np.float32)
+    drift = rng.normal(scale=5, size=(joints, 3)).astype(np.float32)
+    sent: dict[int, float] = {}
+    try:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream", max_size=2**22) as ws:
+            await ws.send(json.dumps({"type": "hello", "model": model, "horizon": 25, "encoding": "f32"}))
+            json.loads(await ws.recv())
+
+            async def receive() -> None:
+                async for message in ws:
+                    now = time.perf_counter()
+                    if isinstance(message, bytes):
+                        seq, _ = PREDICTION.unpack_from(message)
+                        latency = (now - sent.pop(seq, now)) * 1000
+                        stats["latencies"].append(latency)
+                        stats["late"] += latency > LATE_MS
+                    else:
+                        stats["errors"] += 1
+                        stats.setdefault("error_messages", set()).add(message[:200])
+
+            reader = asyncio.create_task(receive())
+            frames = int(duration * FPS)
+            for seq in range(frames):
+                await asyncio.sleep(max(0.0, start_at + seq / FPS - time.perf_counter()))
+                pose = (base + drift * np.sin(seq / 10)).astype(np.float32)
+                sent[seq] = time.perf_counter()
+                await ws.send(POSE.pack(seq) + pose.tobytes())
+                stats["sent"] += 1
+            await asyncio.sleep(0.5)
+            stats["expected"] += max(0, frames - 9)
+            reader.cancel()
+    except (OSError, websockets.WebSocketException):
+        stats["errors"] += 1
+
+
+async def http_load(port: int, rate: float, duration: float, stats: dict) -> None:
+    window = np.random.default_rng(0).normal(scale=300, size=(10, 22, 3)).tolist()
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=5) as client:
+        end = time.perf_counter() + duration
+        while time.perf_counter() < end:
+            started = time.perf_counter()
+            try:
+                response = await client.post("/v1/predict", json={"poses": window, "horizon": 10})
+                stats["http_latencies"].append((time.perf_counter() - started) * 1000)
+                stats["http_errors"] += response.status_code != 200
+            except httpx.HTTPError:
+                stats["http_errors"] += 1
+            await asyncio.sleep(max(0.0, 1 / rate - (time.perf_counter() - started)))
+
+
+async def run_load(port: int, pid: int, sessions: int, duration: float, model: str, joints: int,
+                   http_rate: float, rss_every: float) -> dict:
+    stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
+             "http_errors": 0, "rss_mib": []}
+    rss_start, cpu_start = process_stats(pid)
+    start = time.perf_counter() + 0.5
+
+    async def sample_rss() -> None:
+        while True:
+            stats["rss_mib"].append(round(process_stats(pid)[0], 1))
+            await asyncio.sleep(rss_every)
+
+    sampler = asyncio.create_task(sample_rss())
+    tasks = [stream_session(port, model, joints, duration, stats, start + i / (FPS * sessions))
+             for i in range(sessions)]
+    if http_rate > 0:
+        tasks.append(http_load(port, http_rate, duration, stats))
+    await asyncio.gather(*tasks)
+    sampler.cancel()
+    rss_end, cpu_end = process_stats(pid)
+    for message in sorted(stats.get("error_messages", ()))[:5]:
+        print("server said:", message, file=sys.stderr)
+    latencies = np.array(stats["latencies"] or [np.nan])
+    received = len(stats["latencies"])
+    messages = stats["sent"] + received
+    return {
+        "sessions": sessions, "duration_s": duration,
+        "p50_ms": float(np.percentile(latencies, 50)), "p99_ms": float(np.percentile(latencies, 99)),
+        "predictions_per_s": received / duration, "expected": stats["expected"], "received": received,
+        "dropped": max(0, stats["expected"] - received), "late": stats["late"], "errors": stats["errors"],
+        "http_requests": len(stats["http_latencies"]), "http_errors": stats["http_errors"],
+        "http_p99_ms": float(np.percentile(stats["http_latencies"], 99)) if stats["http_latencies"] else None,
+        "rss_start_mib": round(rss_start, 1), "rss_end_mib": round(rss_end, 1), "rss_samples_mib": stats["rss_mib"],
+        "server_cpu_us_per_message": 1e6 * (cpu_end - cpu_start) / max(messages, 1),
+    }
+
+
+def flop_ceiling(model: str) -> float:
+    """Sessions at 25 fps the GEMM peak allows for this model's FLOPs (the physical limit here)."""
+    sys.path.insert(0, str(ROOT))
+    from bench.predictor import gemm_peak_gflops
+    card = json.loads((ROOT / "service" / "models" / f"{model}.json").read_text())
+    from model.info import cost
+    flops = cost(card["preset"], card["horizon"], card["skeleton"]["name"])["flops"]
+    return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
+
+
+def print_row(r: dict) -> None:
+    print(f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
+          f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
+          f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} |", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sessions", type=int, default=50)
+    parser.add_argument("--sweep", type=int, nargs="+", help="session counts to try, in order")
+    parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
+    parser.add_argument("--model", default="h36m-small-t25")
+    parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
+    parser.add_argument("--threads", type=int, default=1, help="server onnxruntime threads")
+    parser.add_argument("--rss-every", type=float, default=1.0)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    duration = min(args.duration, 900.0)
+    joints = 22 if args.model.startswith("h36m") else 25
+    port = free_port()
+    server = start_server(port, args.model, args.threads, {})
+    results = []
+    try:
+        print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
+              "server CPU us/message |\n|---|---|---|---|---|---|---|---|---|", flush=True)
+        for sessions in args.sweep or [args.sessions]:
+            result = asyncio.run(run_load(port, server.pid, sessions, duration, args.model, joints,
+                                          args.http_rate, args.rss_every))
+            results.append(result)
+            print_row(result)
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    held = [r["sessions"] for r in results if r["p99_ms"] < LATE_MS and r["errors"] + r["http_errors"] == 0]
+    ceiling = flop_ceiling(args.model)
+    print(f"\nlargest N with p99 < {LATE_MS:.0f} ms and no errors: {max(held) if held else 'none'}; "
+          f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"model": args.model, "runs": results, "largest_n": max(held) if held else None,
+                                         "flop_ceiling_sessions": ceiling}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
