@@ -46,6 +46,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--data-root", type=Path, default=None, help="default: $MGCN_DATA_ROOT or ../shared/data")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     parser.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
+    parser.add_argument("--resume-lr", type=float, default=None,
+                        help="with --resume: continue the decay schedule from this learning rate instead")
     return parser.parse_args(argv)
 
 
@@ -130,6 +132,10 @@ def train(args: argparse.Namespace) -> Path:
         scheduler.load_state_dict(state["scheduler"])
         first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
         torch.set_rng_state(state["rng"])
+        if args.resume_lr is not None:
+            for group in optimizer.param_groups:
+                group["lr"] = args.resume_lr
+            scheduler.base_lrs = [args.resume_lr for _ in scheduler.base_lrs]
 
     started = time.monotonic()
     budget_s = args.max_minutes * 60 if args.max_minutes else math.inf

@@ -1,0 +1,51 @@
+"""mgcn-train and mgcn-eval end to end: a short run writes a checkpoint, resumes, and evaluates."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from model.evaluate import main as mgcn_eval
+from model.train import main as mgcn_train
+from tests.model.test_data import write_motion
+
+
+@pytest.fixture
+def synthetic_root(tmp_path):
+    """Random exp-map files laid out like Human3.6M (one action), for runs without the real data."""
+    for subject in ("S1", "S6", "S7", "S8", "S9", "S11"):
+        folder = tmp_path / "h36m" / subject
+        folder.mkdir(parents=True)
+        for sub in (1, 2):
+            write_motion(folder / f"walking_{sub}.txt.gz", 420, 99, seed=10 * int(subject[1:]) + sub)
+    return tmp_path
+
+
+def run_and_resume(root, out) -> list[dict]:
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking",
+              "--batch-size", "64", "--stride", "10", "--max-minutes", "2", "--threads", "1", "--out", str(out)]
+    if root is not None:
+        common += ["--data-root", str(root)]
+    mgcn_train(common + ["--epochs", "1"])
+    assert (out / "last.pt").exists() and (out / "best.pt").exists()
+    mgcn_train(common + ["--epochs", "2", "--resume"])
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+
+
+def test_train_resume_and_evaluate_on_synthetic_files(synthetic_root, tmp_path, capsys):
+    log = run_and_resume(synthetic_root, tmp_path / "run")
+    assert [r["epoch"] for r in log] == [1, 2]
+    assert log[1]["seconds"] > log[0]["seconds"] and log[0]["lr"] == 5e-4 and log[1]["lr"] == pytest.approx(4.8e-4)
+    out = tmp_path / "eval.json"
+    mgcn_eval([str(tmp_path / "run" / "best.pt"), "--folder", "S11", "--data-root", str(synthetic_root),
+               "--protocols", "srnn8", "256", "--json", str(out)])
+    results = json.loads(out.read_text())["results"]
+    assert results["srnn8"]["walking"]["windows"] == 8 and results["256"]["walking"]["windows"] == 256
+    assert results["srnn8"]["eating"] == {"missing": True}
+    assert "| walking |" in capsys.readouterr().out
+
+
+def test_one_epoch_on_one_real_action_within_two_minutes(data_root, tmp_path):
+    log = run_and_resume(None, tmp_path / "run")
+    assert len(log) == 2 and all(r["val_mpjpe_mm"] > 0 for r in log)
