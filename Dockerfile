@@ -7,7 +7,7 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends python3 python3-venv \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md constraints.txt ./
 COPY model ./model
 COPY service ./service
 RUN python3 -m venv /opt/build \
@@ -19,8 +19,9 @@ RUN apt-get update \
  && apt-get install -y --no-install-recommends python3 python3-venv \
  && rm -rf /var/lib/apt/lists/*
 COPY --from=build /wheels /wheels
+COPY --from=build /src/constraints.txt /wheels/constraints.txt
 RUN python3 -m venv /opt/mgcn \
- && /opt/mgcn/bin/pip install --no-cache-dir --no-compile /wheels/*.whl \
+ && /opt/mgcn/bin/pip install --no-cache-dir --no-compile -c /wheels/constraints.txt /wheels/*.whl \
  && rm -rf /wheels \
  && useradd --system --uid 10001 --no-create-home --shell /usr/sbin/nologin mgcn
 # Inside the container the service binds all interfaces; outside, publish the port where it should be seen.
