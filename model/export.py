@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import platform
 from pathlib import Path
@@ -33,8 +34,8 @@ def load_network(checkpoint: Path) -> tuple[MGCN, dict]:
 
 
 def export_onnx(network: MGCN, path: Path) -> None:
-    """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis."""
-    network = network.fold_batch_norms()
+    """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis; `network` is untouched."""
+    network = copy.deepcopy(network).fold_batch_norms()
     example = torch.zeros(2, network.config.input_frames, 3 * get_skeleton(network.config.skeleton).num_used)
     torch.onnx.export(
         network, (example,), str(path), input_names=["poses"], output_names=["future"],
@@ -122,19 +123,15 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.onnx"
     validation = validation_summary(network, state["dataset"], data_root)
-    reference = MGCN(network.config)
-    reference.load_state_dict(network.state_dict())
-    reference.eval()
     export_onnx(network, path)
-    observed = _parity_windows(state["dataset"], network.config, data_root)
-    parity = parity_mm(reference, path, observed)
+    parity = parity_mm(network, path, _parity_windows(state["dataset"], data_root))
     if parity > PARITY_LIMIT_MM:
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
-    attach_card(path, make_card(name, reference, state, validation, parity))
+    attach_card(path, make_card(name, network, state, validation, parity))
     return path
 
 
-def _parity_windows(dataset: str, config, data_root: Path | None) -> np.ndarray:
+def _parity_windows(dataset: str, data_root: Path | None) -> np.ndarray:
     """Real validation windows where the data is present, else synthetic moving poses."""
     spec = get_dataset(dataset)
     used = list(spec.skeleton.used_joints)

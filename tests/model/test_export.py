@@ -21,12 +21,10 @@ def exported(tmp_path_factory):
     with torch.no_grad():  # a few forward passes in train mode give the batch norms real statistics
         for _ in range(3):
             network(torch.randn(64, 10, 66) * 200)
-    network.eval()
-    reference = build_model("small", horizon=25)
-    reference.load_state_dict(network.state_dict())
-    reference.eval()
+    reference = network.eval()
     path = tmp_path_factory.mktemp("export") / "fresh.onnx"
     export_onnx(network, path)
+    assert any(isinstance(m, torch.nn.BatchNorm1d) for m in network.modules())  # exporting left it as it was
     state = {"dataset": "h36m", "epoch": 0, "seconds": 0.0, "preset": "small"}
     observed = np.random.default_rng(0).normal(scale=300, size=(9, 10, 66)).astype(np.float32)
     parity = parity_mm(reference, path, observed)
