@@ -171,10 +171,20 @@ class MotionClient(_Base):
                     for seq, pose in history[-10:]:
                         ws.send(_encode_pose(seq, pose, encoding))
                     started, sent = time.perf_counter(), 0  # pacing restarts with each connection
-                    for seq, pose in iterator:
-                        if fps:
-                            time.sleep(max(0.0, started + sent / fps - time.perf_counter()))
-                            sent += 1
+                    while True:
+                        if fps:  # until the next send, deliver what arrives (latency is not the client's)
+                            deadline = started + sent / fps
+                            while (remaining := deadline - time.perf_counter()) > 0:
+                                message = _poll(ws, remaining)
+                                if message is None:
+                                    break
+                                if (prediction := _decode(message, shape)) is not None:
+                                    yield prediction
+                        item = next(iterator, None)
+                        if item is None:
+                            break
+                        seq, pose = item
+                        sent += 1
                         history = (history + [(seq, np.asarray(pose))])[-10:]
                         ws.send(_encode_pose(seq, pose, encoding))
                         while (message := _poll(ws, 0)) is not None:

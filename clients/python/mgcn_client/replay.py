@@ -12,9 +12,11 @@ import sys
 import time
 from pathlib import Path
 
+import httpx
 import numpy as np
 
 from mgcn_client.client import MotionClient
+from mgcn_client.errors import ServiceError
 
 HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
 
@@ -39,6 +41,18 @@ def load_recording(path: Path, dataset: str | None, joints: int) -> np.ndarray:
     return load_positions(path, spec.skeleton)[:, list(spec.skeleton.used_joints)]
 
 
+def guess_dataset(path: Path) -> str | None:
+    """h36m or cmu from the exp-map text's width (99 or 117 values a line); None for .npy."""
+    if path.suffix == ".npy":
+        return None
+    import gzip
+
+    opener = gzip.open if path.suffix == ".gz" else open
+    with opener(path, "rt") as text:
+        width = len(text.readline().split(","))
+    return {99: "h36m", 117: "cmu"}.get(width)
+
+
 def score(recording: np.ndarray, predictions: dict[int, np.ndarray], fps: int) -> dict[int, float]:
     """Mean joint error (mm) per horizon over every prediction whose true future is in the recording."""
     errors: dict[int, list[float]] = {ms: [] for ms in HORIZONS_MS}
@@ -58,6 +72,13 @@ def progress(done: int, total: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
+    try:
+        _replay(argv)
+    except (httpx.HTTPError, ServiceError, OSError, ValueError) as error:
+        sys.exit(f"mgcn-replay: {error}")
+
+
+def _replay(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-replay", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("recording", type=Path, help="H3.6M/CMU exp-map text (.txt, .txt.gz) or .npy positions")
@@ -74,9 +95,11 @@ def main(argv: list[str] | None = None) -> None:
 
     with MotionClient(args.url, args.api_key) as client:
         models = {m["name"]: m for m in client.models()}
+        dataset = args.dataset or guess_dataset(args.recording) or "h36m"
         model_name = args.model or next((m["name"] for m in models.values()
-                                         if args.horizon in m["horizons"] and m["dataset"] == (args.dataset or "h36m")),
-                                        None) or next(iter(models))
+                                         if args.horizon in m["horizons"] and m["dataset"] == dataset), None)
+        if model_name not in models:
+            sys.exit(f"mgcn-replay: no {dataset} model for horizon {args.horizon}; models: {sorted(models)}")
         card = models[model_name]
         recording = load_recording(args.recording, args.dataset or card["dataset"], len(card["skeleton"]["joint_names"]))
         if args.frames:
