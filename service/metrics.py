@@ -20,6 +20,9 @@ class ServiceMetrics:
                                            ["model"], buckets=_LATENCY_BUCKETS, registry=self.registry)
         self.batch_size = Histogram("mgcn_batch_size", "windows per onnxruntime call", ["model"],
                                     buckets=(1, 2, 4, 8, 16, 32, 64, 128), registry=self.registry)
+        self.stream_prediction_seconds = Histogram("mgcn_stream_prediction_seconds",
+                                                   "websocket: pose received -> its prediction ready to send",
+                                                   ["model"], buckets=_LATENCY_BUCKETS, registry=self.registry)
         self.stream_messages = Counter("mgcn_stream_messages_total", "websocket messages by type",
                                        ["type"], registry=self.registry)
         self.predictions = Counter("mgcn_predictions_total", "predictions returned", ["model"],

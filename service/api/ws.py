@@ -284,6 +284,7 @@ class StreamConnection:
                 continue
             frames = self.engine.from_model_frame(future[0], session.pose_format, session.model, world)
             latency_ms = (time.perf_counter() - started) * 1000
+            METRICS.stream_prediction_seconds.labels(model=session.model.card.name).observe(latency_ms / 1000)
             if self.binary:
                 message = PREDICTION_HEADER.pack(seq, latency_ms) + frames.astype("<f4").tobytes()
             else:

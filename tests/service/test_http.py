@@ -152,9 +152,16 @@ def test_the_same_window_gives_the_same_prediction_everywhere(client, registry):
 
 def test_metrics_are_prometheus_text(client):
     client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10})
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "horizon": 10})
+        ws.receive_json()
+        for seq, pose in enumerate(POSES):
+            ws.send_json({"type": "pose", "seq": seq, "joints": pose.tolist()})
+        ws.receive_json()
     text = client.get("/metrics").text
     for name in ("mgcn_requests_total", "mgcn_inference_seconds_bucket", "mgcn_queue_seconds_bucket",
-                 "mgcn_batch_size_bucket", "mgcn_active_sessions", "mgcn_shed_total"):
+                 "mgcn_batch_size_bucket", "mgcn_active_sessions", "mgcn_shed_total",
+                 "mgcn_stream_prediction_seconds_bucket", "mgcn_request_seconds_bucket"):
         assert name in text
     assert 'route="/v1/predict",status="200"' in text
 
