@@ -86,9 +86,9 @@ def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count:
             poses = [(window[frame], "0.5")] if frame < INPUT_FRAMES else [
                 (window[frame], "tab:blue"), (predicted[frame - INPUT_FRAMES], "tab:red")]
             for pose, colour in poses:
-                for j, p in enumerate(parents):
-                    if p >= 0:
-                        ax.plot([pose[j, 0] + shift, pose[p, 0] + shift], [pose[j, 1], pose[p, 1]], color=colour, lw=1.5)
+                for j, p in enumerate(parents):  # joints without a predicted parent hang from the root (origin)
+                    end = pose[p] if p >= 0 else np.zeros(3)
+                    ax.plot([pose[j, 0] + shift, end[0] + shift], [pose[j, 1], end[1]], color=colour, lw=1.5)
         ax.set_title(f"{action}: observed (grey), predicted (red), true (blue)", fontsize=9)
         ax.set_aspect("equal")
         ax.axis("off")
