@@ -178,12 +178,14 @@ def main() -> None:
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
     parser.add_argument("--threads", type=int, default=1, help="server onnxruntime threads")
     parser.add_argument("--rss-every", type=float, default=1.0)
+    parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
+                        help="extra server settings, e.g. MGCN_MAX_WAIT_MS=5")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     duration = min(args.duration, 900.0)
     joints = 22 if args.model.startswith("h36m") else 25
     port = free_port()
-    server = start_server(port, args.model, args.threads, {})
+    server = start_server(port, args.model, args.threads, dict(item.split("=", 1) for item in args.server_env))
     results = []
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
