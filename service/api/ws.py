@@ -217,11 +217,11 @@ class StreamConnection:
         except SessionLimitReached as error:
             raise ServiceError(ErrorCode.session_limit_reached, str(error)) from None
         self.binary = encoding == "f32"
-        joints_in, joints_out = fmt.joints_in(model.card), fmt.joints_in(model.card)
+        joints = fmt.joints_in(model.card)  # answers come in the layout the poses came in
         ready = {"type": "ready", "session_id": self.session.session_id, "model": model.card.name,
                  "horizon": horizon, "fps": model.card.fps, "input_frames": model.card.input_frames,
                  "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame, "encoding": encoding,
-                 "pose_shape": [joints_in, 3], "frames_shape": [horizon, joints_out, 3]}
+                 "pose_shape": [joints, 3], "frames_shape": [horizon, joints, 3]}
         if self.binary:
             ready["binary"] = {"pose": "int64 seq, then float32 pose_shape, little-endian",
                                "prediction": "int64 seq, float32 latency_ms, then float32 frames_shape"}
