@@ -21,10 +21,13 @@ class PoseOptions(BaseModel):
         "model", description="'world': global position and heading present (full-tree layout only)")
 
 
-class PredictRequest(PoseOptions):
-    poses: Window = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
+class ModelSelection(PoseOptions):
     horizon: int | None = Field(None, ge=1, le=100, description="future frames (10 = 400 ms, 25 = 1 s)")
     model: str | None = Field(None, max_length=100, description="model name; default: the one for the horizon")
+
+
+class PredictRequest(ModelSelection):
+    poses: Window = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
 
 
 class BatchWindow(BaseModel):
@@ -32,33 +35,28 @@ class BatchWindow(BaseModel):
     poses: Window
 
 
-class PredictBatchRequest(PoseOptions):
+class PredictBatchRequest(ModelSelection):
     windows: list[BatchWindow] = Field(..., min_length=1)
-    horizon: int | None = Field(None, ge=1, le=100)
-    model: str | None = Field(None, max_length=100)
 
 
-class Prediction(BaseModel):
+class _PredictionMeta(BaseModel):
     model: str
     horizon: int
     fps: int
     units: str
+    latency_ms: float
+
+
+class Prediction(_PredictionMeta):
     frames: list[Pose] = Field(..., description="[horizon][joints][3], the predicted future")
-    latency_ms: float
 
 
-class PredictionBatch(BaseModel):
-    model: str
-    horizon: int
-    fps: int
-    units: str
+class PredictionBatch(_PredictionMeta):
     predictions: list[list[Pose]]
-    latency_ms: float
 
 
-class SessionCreate(PoseOptions):
-    horizon: int | None = Field(None, ge=1, le=100)
-    model: str | None = Field(None, max_length=100)
+class SessionCreate(ModelSelection):
+    pass
 
 
 class SessionCreated(BaseModel):
