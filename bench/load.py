@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import json
 import os
+import resource
 import socket
 import struct
 import subprocess
@@ -40,9 +41,10 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(port: int, model: str, threads: int, extra_env: dict) -> subprocess.Popen:
-    env = {**os.environ, "MGCN_THREADS": str(threads), "MGCN_LOG_LEVEL": "warning",
-           "MGCN_MAX_SESSIONS": "10000", **extra_env}
+def start_server(port: int, threads: int | None, extra_env: dict) -> subprocess.Popen:
+    env = {**os.environ, "MGCN_LOG_LEVEL": "warning", "MGCN_MAX_SESSIONS": "10000", **extra_env}
+    if threads is not None:
+        env["MGCN_THREADS"] = str(threads)
     log = tempfile.TemporaryFile()
     process = subprocess.Popen([sys.executable, "-m", "service.cli", "--port", str(port)], cwd=ROOT, env=env,
                                stdout=log, stderr=subprocess.STDOUT)
@@ -121,6 +123,7 @@ async def run_load(port: int, pid: int, sessions: int, duration: float, model: s
     stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
              "http_errors": 0, "rss_mib": []}
     rss_start, cpu_start = process_stats(pid)
+    client_cpu_start = _own_cpu_seconds()
     start = time.perf_counter() + 0.5
 
     async def sample_rss() -> None:
@@ -136,6 +139,7 @@ async def run_load(port: int, pid: int, sessions: int, duration: float, model: s
     await asyncio.gather(*tasks)
     sampler.cancel()
     rss_end, cpu_end = process_stats(pid)
+    client_cpu = _own_cpu_seconds() - client_cpu_start
     for message in sorted(stats.get("error_messages", ()))[:5]:
         print("server said:", message, file=sys.stderr)
     latencies = np.array(stats["latencies"] or [np.nan])
@@ -150,7 +154,14 @@ async def run_load(port: int, pid: int, sessions: int, duration: float, model: s
         "http_p99_ms": float(np.percentile(stats["http_latencies"], 99)) if stats["http_latencies"] else None,
         "rss_start_mib": round(rss_start, 1), "rss_end_mib": round(rss_end, 1), "rss_samples_mib": stats["rss_mib"],
         "server_cpu_us_per_message": 1e6 * (cpu_end - cpu_start) / max(messages, 1),
+        "server_cores": (cpu_end - cpu_start) / duration, "load_client_cores": client_cpu / duration,
     }
+
+
+def _own_cpu_seconds() -> float:
+    """This load generator's CPU time: it shares the cores with the server, so it is part of the picture."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def flop_ceiling(model: str) -> float:
@@ -166,7 +177,8 @@ def flop_ceiling(model: str) -> float:
 def print_row(r: dict) -> None:
     print(f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
           f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
-          f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} |", flush=True)
+          f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} | {r['server_cores']:.2f} | "
+          f"{r['load_client_cores']:.2f} |", flush=True)
 
 
 def main() -> None:
@@ -176,7 +188,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
     parser.add_argument("--model", default="h36m-small-t25")
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
-    parser.add_argument("--threads", type=int, default=1, help="server onnxruntime threads")
+    parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's, all cores)")
     parser.add_argument("--rss-every", type=float, default=1.0)
     parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
                         help="extra server settings, e.g. MGCN_MAX_WAIT_MS=5")
@@ -185,11 +197,11 @@ def main() -> None:
     duration = min(args.duration, 900.0)
     joints = 22 if args.model.startswith("h36m") else 25
     port = free_port()
-    server = start_server(port, args.model, args.threads, dict(item.split("=", 1) for item in args.server_env))
+    server = start_server(port, args.threads, dict(item.split("=", 1) for item in args.server_env))
     results = []
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
-              "server CPU us/message |\n|---|---|---|---|---|---|---|---|---|", flush=True)
+              "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         for sessions in args.sweep or [args.sessions]:
             result = asyncio.run(run_load(port, server.pid, sessions, duration, args.model, joints,
                                           args.http_rate, args.rss_every))

@@ -9,6 +9,7 @@ Not a test: run it on an otherwise idle machine; it prints a markdown table and 
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import os
 import statistics
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import onnxruntime
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -51,6 +53,52 @@ def gemm_peak_gflops(threads: int, size: int = 2048, repeats: int = 7) -> float:
     result = subprocess.run([sys.executable, "-c", _GEMM, str(size), str(repeats)], env=env,
                             capture_output=True, text=True, check=True)
     return float(result.stdout.strip())
+
+
+_GEMM_SHAPES = """
+import json, statistics, sys, time, numpy as np
+rng = np.random.default_rng(0)
+medians = []
+for m, k, n in json.loads(sys.argv[1]):
+    a, b = rng.standard_normal((m, k), dtype=np.float32), rng.standard_normal((k, n), dtype=np.float32)
+    for _ in range(20):
+        a @ b
+    times = []
+    for _ in range(int(sys.argv[2])):
+        started = time.perf_counter(); a @ b; times.append(time.perf_counter() - started)
+    medians.append(statistics.median(times))
+print(json.dumps(medians))
+"""
+
+
+class _MatmulShapes(TorchDispatchMode):
+    """Records the (m, k, n) of every matrix product a forward pass runs (batched ones count per matrix)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.counts: collections.Counter[tuple[int, int, int]] = collections.Counter()
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        aten = torch.ops.aten
+        if func in (aten.mm.default, aten.bmm.default, aten.addmm.default):
+            a, b = args[1:3] if func is aten.addmm.default else args[:2]
+            matrices = a.shape[0] if a.dim() == 3 else 1
+            self.counts[(a.shape[-2], a.shape[-1], b.shape[-1])] += matrices
+        return func(*args, **(kwargs or {}))
+
+
+def matmul_shape_floor_ms(network: torch.nn.Module, observed: torch.Tensor, threads: int) -> float:
+    """The time numpy's GEMM needs for exactly the matrix products of one prediction, summed: what the
+    model's own shapes allow, below which no runtime gets (small-M products run far from the big-GEMM peak)."""
+    recorder = _MatmulShapes()
+    with torch.no_grad(), recorder:
+        network(observed)
+    shapes = list(recorder.counts)
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+    result = subprocess.run([sys.executable, "-c", _GEMM_SHAPES, json.dumps(shapes), "200"], env=env,
+                            capture_output=True, text=True, check=True)
+    medians = json.loads(result.stdout)
+    return 1000 * sum(recorder.counts[shape] * seconds for shape, seconds in zip(shapes, medians))
 
 
 def session(path: Path, threads: int) -> onnxruntime.InferenceSession:
@@ -102,6 +150,9 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
     row["peak_fraction_b32"] = row["gflops_b32"] / peak
     row["flop_floor_ms"] = flops / (peak * 1e9) * 1000
     row["p50_over_floor"] = row["p50_ms"] / row["flop_floor_ms"]
+    folded = build_model(preset, horizon=horizon).fold_batch_norms()
+    row["shape_floor_ms"] = matmul_shape_floor_ms(folded, torch.from_numpy(single), threads)
+    row["p50_over_shape_floor"] = row["p50_ms"] / row["shape_floor_ms"]
     return row
 
 
@@ -155,13 +206,14 @@ def main() -> None:
                 for p in args.presets for h in args.horizons]
         int8 = bench_int8(args.models, args.threads, args.repeats, Path(tmp)) if args.int8 else []
     print("\n| preset | T | MFLOP | p50 ms | p99 ms | eager p50 ms | ORT/eager | pred/s b1 | b8 | b32 | b64 "
-          "| GFLOP/s b32 | % of GEMM peak | p50 / FLOP floor |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| GFLOP/s b32 | % of GEMM peak | p50 / FLOP floor | matmul-shape floor ms | p50 / shape floor |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['preset']} | {r['horizon']} | {r['mflop']:.0f} | {r['p50_ms']:.3f} | {r['p99_ms']:.3f} | "
               f"{r['torch_eager_p50_ms']:.3f} | {r['ort_speedup_vs_eager']:.1f}x | {r['throughput_b1']:.0f} | "
               f"{r['throughput_b8']:.0f} | {r['throughput_b32']:.0f} | {r['throughput_b64']:.0f} | "
-              f"{r['gflops_b32']:.1f} | {100 * r['peak_fraction_b32']:.0f}% | {r['p50_over_floor']:.2f} |")
+              f"{r['gflops_b32']:.1f} | {100 * r['peak_fraction_b32']:.0f}% | {r['p50_over_floor']:.2f} | "
+              f"{r['shape_floor_ms']:.2f} | {r['p50_over_shape_floor']:.2f} |")
     if int8:
         print("\n| model | fp32 p50 ms | int8 p50 ms | fp32 val mm | int8 val mm | MPJPE cost |\n|---|---|---|---|---|---|")
         for r in int8:

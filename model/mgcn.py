@@ -37,7 +37,8 @@ class GraphConv(nn.Module):
         self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.adjacency @ (x @ self.weight) + self.bias
+        y = self.adjacency @ (x @ self.weight)
+        return y if self.bias is None else y + self.bias
 
 
 class NodeFeatureBatchNorm(nn.BatchNorm1d):
@@ -79,8 +80,7 @@ class GraphConvLayer(nn.Module):
         features = self.conv.bias.numel()
         scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
         shift = norm.bias + (self.conv.bias.repeat(scale.numel() // features) - norm.running_mean) * scale
-        with torch.no_grad():
-            self.conv.bias.zero_()
+        self.conv.bias = None  # folded into the shift: no zero-add left in the exported graph
         self.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
 
 
@@ -160,8 +160,13 @@ class CrossScaleBlock(nn.Module):
         self.key = _mlp(features, hidden)
 
     def forward(self, target: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-        attention = torch.softmax(self.query(target) @ self.key(source).transpose(1, 2), dim=-1)
+        attention = torch.softmax(_rowwise(self.query, target) @ _rowwise(self.key, source).transpose(1, 2), dim=-1)
         return attention @ source
+
+
+def _rowwise(mlp: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """Runs a features -> features MLP on (batch * nodes, features): 2-D inputs export as Gemm with the bias fused."""
+    return mlp(x.flatten(0, 1)).view_as(x)
 
 
 class MGCN(nn.Module):

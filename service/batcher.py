@@ -27,17 +27,21 @@ class _Pending:
 class MicroBatcher:
     """Collects windows for up to `max_wait_ms` or `max_batch` windows, then runs them together.
 
-    One worker task per model; inference runs in a dedicated thread so the event loop keeps
-    serving. A full queue raises Overloaded at once (load shedding) instead of queueing forever.
+    One collector task per model; inference runs in `lanes` worker threads, so the event loop
+    keeps serving and, with two lanes, a batch need not wait for the previous one to finish.
+    A full queue raises Overloaded at once (load shedding) instead of queueing forever.
     """
 
-    def __init__(self, model: LoadedModel, max_batch: int, max_wait_ms: float, max_queue: int) -> None:
+    def __init__(self, model: LoadedModel, max_batch: int, max_wait_ms: float, max_queue: int,
+                 lanes: int = 1) -> None:
         self.model = model
         self.max_batch = max_batch
         self.max_wait_s = max_wait_ms / 1000.0
         self.max_queue = max_queue
         self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
-        self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"ort-{model.card.name}")
+        self._executor = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix=f"ort-{model.card.name}")
+        self._free_lanes = asyncio.Semaphore(lanes)
+        self._running: set[asyncio.Task] = set()
         self._worker: asyncio.Task | None = None
 
     def start(self) -> None:
@@ -77,6 +81,7 @@ class MicroBatcher:
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
+            await self._free_lanes.acquire()  # collect only when a lane can take the batch at once
             batch = [await self._queue.get()]
             deadline = loop.time() + self.max_wait_s
             while len(batch) < self.max_batch:
@@ -88,7 +93,15 @@ class MicroBatcher:
                                  else await asyncio.wait_for(self._queue.get(), remaining))
                 except asyncio.TimeoutError:
                     break
+            task = loop.create_task(self._infer_and_release(loop, batch))
+            self._running.add(task)  # held until done: the loop keeps only weak references to tasks
+            task.add_done_callback(self._running.discard)
+
+    async def _infer_and_release(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending]) -> None:
+        try:
             await self._infer(loop, batch)
+        finally:
+            self._free_lanes.release()
             for _ in batch:
                 self._queue.task_done()
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import signal
 import sys
@@ -61,10 +60,11 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(f"mgcn-serve: cannot serve: {error}")
     app = create_app(settings)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
-                            ws_max_size=settings.max_body_bytes, timeout_graceful_shutdown=settings.shutdown_timeout_s,
+                            ws_max_size=settings.max_body_bytes, ws_per_message_deflate=settings.ws_compression,
+                            timeout_graceful_shutdown=settings.shutdown_timeout_s,
                             access_log=False, lifespan="on")
     server = GracefulServer(config, app)
-    asyncio.run(server.serve())
+    server.run()  # uvicorn picks uvloop when installed (uvicorn[standard])
     sys.exit(0 if server.started else 1)
 
 

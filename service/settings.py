@@ -19,6 +19,8 @@ class Settings(BaseSettings):
     models_dir: Path = Field(BUNDLED_MODELS, description="folder of *.onnx models with their cards")
     threads: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="onnxruntime intra-op threads")
     allow_spinning: bool = Field(False, description="onnxruntime thread spinning: lower latency, busier cores")
+    inference_lanes: int = Field(2, ge=1, le=64, description="batches of one model in flight at once: a new batch "
+                                                             "starts while the previous one still runs")
     max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
     max_wait_ms: float = Field(2.0, ge=0.0, le=100.0, description="longest a window waits for a batch to fill")
     max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")
@@ -27,6 +29,8 @@ class Settings(BaseSettings):
     max_body_bytes: int = Field(1_000_000, ge=1024, description="largest HTTP body or websocket message")
     max_frames_per_message: int = Field(250, ge=10, description="most poses in one request")
     max_batch_windows: int = Field(256, ge=1, description="most windows in one /v1/predict/batch")
+    ws_compression: bool = Field(False, description="websocket permessage-deflate: CPU on every message, and "
+                                                    "float poses barely compress")
     ws_max_messages_per_s: float = Field(200.0, gt=0, description="per-connection websocket message rate")
     api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")

@@ -1,0 +1,76 @@
+"""The micro-batcher: callers get their own answers, lanes overlap batches, stop drains the queue."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from service.batcher import MicroBatcher
+from service.registry import LoadedModel
+from tests.conftest import walking_poses
+
+
+def windows(registry, count: int) -> tuple[LoadedModel, np.ndarray]:
+    model = registry.models["h36m-small-t10"]
+    rows = [walking_poses(10, seed=seed).reshape(10, -1) for seed in range(count)]
+    return model, np.stack(rows).astype(np.float32)
+
+
+async def predict_each(batcher: MicroBatcher, inputs: np.ndarray) -> np.ndarray:
+    batcher.start()
+    try:
+        answers = await asyncio.gather(*(batcher.predict(window[None]) for window in inputs))
+    finally:
+        await batcher.stop()
+    return np.concatenate(answers)
+
+
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_concurrent_callers_each_get_the_prediction_of_their_own_window(registry, lanes):
+    model, inputs = windows(registry, 40)
+    batcher = MicroBatcher(model, max_batch=8, max_wait_ms=1.0, max_queue=256, lanes=lanes)
+    answers = asyncio.run(predict_each(batcher, inputs))
+    np.testing.assert_allclose(answers, model.predict(inputs), atol=1e-3)
+
+
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_lanes_bound_how_many_batches_run_at_once(registry, monkeypatch, lanes):
+    real_predict = LoadedModel.predict
+    running, most = [0], [0]
+    lock = threading.Lock()
+
+    def counted(self, batch):
+        with lock:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        time.sleep(0.02)  # long enough for the collector to start the next batch if a lane is free
+        try:
+            return real_predict(self, batch)
+        finally:
+            with lock:
+                running[0] -= 1
+
+    monkeypatch.setattr(LoadedModel, "predict", counted)
+    model, inputs = windows(registry, 12)
+    batcher = MicroBatcher(model, max_batch=2, max_wait_ms=0.0, max_queue=256, lanes=lanes)
+    asyncio.run(predict_each(batcher, inputs))
+    assert most[0] == lanes
+
+
+def test_stop_answers_everything_already_queued(registry):
+    model, inputs = windows(registry, 6)
+
+    async def scenario() -> list[np.ndarray]:
+        batcher = MicroBatcher(model, max_batch=2, max_wait_ms=5.0, max_queue=256, lanes=2)
+        batcher.start()
+        calls = [asyncio.ensure_future(batcher.predict(window[None])) for window in inputs]
+        await asyncio.sleep(0)  # queued, not yet answered
+        await batcher.stop()
+        return [call.result() for call in calls]
+
+    answers = asyncio.run(scenario())
+    np.testing.assert_allclose(np.concatenate(answers), model.predict(inputs), atol=1e-3)
