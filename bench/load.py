@@ -188,7 +188,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
     parser.add_argument("--model", default="h36m-small-t25")
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
-    parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's, all cores)")
+    parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")
     parser.add_argument("--rss-every", type=float, default=1.0)
     parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
                         help="extra server settings, e.g. MGCN_MAX_WAIT_MS=5")

@@ -33,35 +33,13 @@ from model.info import cost  # noqa: E402
 BATCHES = (1, 8, 32, 64)
 
 
-_GEMM = """
-import statistics, sys, time, numpy as np
-size, repeats = int(sys.argv[1]), int(sys.argv[2])
-a = np.random.default_rng(0).standard_normal((size, size), dtype=np.float32)
-b = np.random.default_rng(1).standard_normal((size, size), dtype=np.float32)
-a @ b
-times = []
-for _ in range(repeats):
-    started = time.perf_counter(); a @ b; times.append(time.perf_counter() - started)
-print(2 * size ** 3 / statistics.median(times) / 1e9)
-"""
-
-
-def gemm_peak_gflops(threads: int, size: int = 2048, repeats: int = 7) -> float:
-    """The numpy float32 GEMM rate on these threads (a fresh process, so the BLAS thread count
-    takes effect): the practical FLOP ceiling of this CPU."""
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
-    result = subprocess.run([sys.executable, "-c", _GEMM, str(size), str(repeats)], env=env,
-                            capture_output=True, text=True, check=True)
-    return float(result.stdout.strip())
-
-
-_GEMM_SHAPES = """
+_TIME_PRODUCTS = """
 import json, statistics, sys, time, numpy as np
 rng = np.random.default_rng(0)
 medians = []
 for m, k, n in json.loads(sys.argv[1]):
     a, b = rng.standard_normal((m, k), dtype=np.float32), rng.standard_normal((k, n), dtype=np.float32)
-    for _ in range(20):
+    for _ in range(3):
         a @ b
     times = []
     for _ in range(int(sys.argv[2])):
@@ -69,6 +47,21 @@ for m, k, n in json.loads(sys.argv[1]):
     medians.append(statistics.median(times))
 print(json.dumps(medians))
 """
+
+
+def product_seconds(shapes: list[tuple[int, int, int]], threads: int, repeats: int) -> list[float]:
+    """Median numpy float32 time of each (m, k, n) matrix product, in a fresh process so that the BLAS
+    thread count takes effect."""
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+    result = subprocess.run([sys.executable, "-c", _TIME_PRODUCTS, json.dumps(shapes), str(repeats)], env=env,
+                            capture_output=True, text=True, check=True)
+    return json.loads(result.stdout)
+
+
+def gemm_peak_gflops(threads: int, size: int = 2048, repeats: int = 7) -> float:
+    """The numpy float32 GEMM rate of a big square product on these threads: the practical FLOP ceiling."""
+    (seconds,) = product_seconds([(size, size, size)], threads, repeats)
+    return 2 * size ** 3 / seconds / 1e9
 
 
 class _MatmulShapes(TorchDispatchMode):
@@ -88,16 +81,13 @@ class _MatmulShapes(TorchDispatchMode):
 
 
 def matmul_shape_floor_ms(network: torch.nn.Module, observed: torch.Tensor, threads: int) -> float:
-    """The time numpy's GEMM needs for exactly the matrix products of one prediction, summed: what the
-    model's own shapes allow, below which no runtime gets (small-M products run far from the big-GEMM peak)."""
+    """The time numpy's GEMM needs for exactly the matrix products of one prediction, summed: a floor that,
+    unlike FLOPs / peak, respects the model's shapes (thin, small-M products run far from the big-GEMM peak)."""
     recorder = _MatmulShapes()
     with torch.no_grad(), recorder:
         network(observed)
     shapes = list(recorder.counts)
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
-    result = subprocess.run([sys.executable, "-c", _GEMM_SHAPES, json.dumps(shapes), "200"], env=env,
-                            capture_output=True, text=True, check=True)
-    medians = json.loads(result.stdout)
+    medians = product_seconds(shapes, threads, 200)
     return 1000 * sum(recorder.counts[shape] * seconds for shape, seconds in zip(shapes, medians))
 
 
@@ -111,13 +101,23 @@ def session(path: Path, threads: int) -> onnxruntime.InferenceSession:
 
 
 def latencies_ms(run, repeats: int) -> list[float]:
-    for _ in range(max(5, repeats // 10)):
-        run()
-    times = []
-    for _ in range(repeats):
-        started = time.perf_counter()
-        run()
-        times.append((time.perf_counter() - started) * 1000)
+    return paired_latencies_ms([run], repeats)[0]
+
+
+def paired_latencies_ms(runs: list, repeats: int, block: int = 25) -> list[list[float]]:
+    """Each callable's latencies, in alternating blocks so that a noisy neighbour on this shared machine
+    slows them alike and their ratio stays fair. The pause at each switch lets the other library's
+    spinning threads go idle first; the first runs of a block are warm-up."""
+    times: list[list[float]] = [[] for _ in runs]
+    while len(times[0]) < repeats:
+        for run, samples in zip(runs, times):
+            time.sleep(0.2)
+            for _ in range(3):
+                run()
+            for _ in range(min(block, repeats - len(samples))):
+                started = time.perf_counter()
+                run()
+                samples.append((time.perf_counter() - started) * 1000)
     return times
 
 
@@ -133,12 +133,12 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
     flops = cost(preset, horizon)["flops"]
     row = {"preset": preset, "horizon": horizon, "mflop": flops / 1e6}
     single = np.random.default_rng(0).normal(scale=300, size=(1, 10, 66)).astype(np.float32)
-    ort_ms = latencies_ms(lambda: ort.run(None, {"poses": single}), repeats)
-    row.update(p50_ms=statistics.median(ort_ms), p99_ms=percentile(ort_ms, 99))
     torch.set_num_threads(threads)
     tensor = torch.from_numpy(single)
     with torch.inference_mode():
-        eager_ms = latencies_ms(lambda: network(tensor), max(20, repeats // 4))
+        ort_ms, eager_ms = paired_latencies_ms([lambda: ort.run(None, {"poses": single}), lambda: network(tensor)],
+                                               repeats)
+    row.update(p50_ms=statistics.median(ort_ms), p99_ms=percentile(ort_ms, 99))
     row["torch_eager_p50_ms"] = statistics.median(eager_ms)
     row["ort_speedup_vs_eager"] = row["torch_eager_p50_ms"] / row["p50_ms"]
     for batch in BATCHES:

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--host", help="bind address (default 127.0.0.1; MGCN_HOST)")
     parser.add_argument("--port", type=int, help="port (default 8000; MGCN_PORT)")
     parser.add_argument("--models", type=Path, help="models folder (default: the bundled models; MGCN_MODELS_DIR)")
-    parser.add_argument("--threads", type=int, help="onnxruntime threads (default: cores; MGCN_THREADS)")
+    parser.add_argument("--threads", type=int, help="onnxruntime intra-op threads per batch (default 1; MGCN_THREADS)")
     parser.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "models_dir": args.models,

@@ -17,10 +17,12 @@ class Settings(BaseSettings):
     host: str = Field("127.0.0.1", description="bind address; 0.0.0.0 only inside a container")
     port: int = Field(8000, ge=1, le=65535)
     models_dir: Path = Field(BUNDLED_MODELS, description="folder of *.onnx models with their cards")
-    threads: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="onnxruntime intra-op threads")
+    threads: int = Field(1, ge=1, description="onnxruntime intra-op threads per batch; cores for the paper preset's "
+                                                 "single-stream latency")
     allow_spinning: bool = Field(False, description="onnxruntime thread spinning: lower latency, busier cores")
-    inference_lanes: int = Field(2, ge=1, le=64, description="batches of one model in flight at once: a new batch "
-                                                             "starts while the previous one still runs")
+    inference_lanes: int = Field(default_factory=lambda: len(os.sched_getaffinity(0)), ge=1, le=64,
+                                 description="batches of one model in flight at once, one per usable core (cpuset) by default: "
+                                             "a batch starts while the previous one still runs")
     max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
     max_wait_ms: float = Field(2.0, ge=0.0, le=100.0, description="longest a window waits for a batch to fill")
     max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")
