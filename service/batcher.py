@@ -28,7 +28,7 @@ class MicroBatcher:
     """Collects windows for up to `max_wait_ms` or `max_batch` windows, then runs them together.
 
     One collector task per model; inference runs in `lanes` worker threads, so the event loop
-    keeps serving and, with two lanes, a batch need not wait for the previous one to finish.
+    keeps serving and, with more than one lane, a batch need not wait for the previous one to finish.
     A full queue raises Overloaded at once (load shedding) instead of queueing forever.
     """
 

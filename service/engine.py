@@ -17,9 +17,11 @@ class Engine:
     def __init__(self, settings: Settings, registry: ModelRegistry) -> None:
         self.settings = settings
         self.registry = registry
-        self.batchers = {name: MicroBatcher(model, settings.max_batch, settings.max_wait_ms, settings.max_queue,
-                                                   settings.inference_lanes)
-                         for name, model in registry.models.items()}
+        self.batchers = {
+            name: MicroBatcher(model, settings.max_batch, settings.max_wait_ms, settings.max_queue,
+                               settings.inference_lanes)
+            for name, model in registry.models.items()
+        }
         self.sessions = SessionStore(settings.max_sessions, settings.session_ttl_s)
 
     def start(self) -> None:
