@@ -2,6 +2,7 @@
 
     python bench/load.py --sessions 50 --duration 30            # one run
     python bench/load.py --sweep 10 20 30 40 50 60 --duration 20 # the largest N with p99 < 40 ms, no errors
+    python bench/load.py --sweep 40 50 60 --repeats 5             # the same, judged on the median run
     python bench/load.py --sessions 40 --duration 600 --rss-every 10  # soak
 
 Starts mgcn-serve itself (loopback only), bounded in count and time, and stops by itself. Reports
@@ -27,6 +28,11 @@ from pathlib import Path
 import httpx
 import numpy as np
 import websockets
+
+try:  # the load generator shares the server's cores, so it should spend as little CPU as it can
+    from uvloop import run as run_event_loop
+except ImportError:  # uvloop is not built for every platform
+    from asyncio import run as run_event_loop
 
 ROOT = Path(__file__).resolve().parents[1]
 POSE = struct.Struct("<q")
@@ -186,6 +192,9 @@ def main() -> None:
     parser.add_argument("--sessions", type=int, default=50)
     parser.add_argument("--sweep", type=int, nargs="+", help="session counts to try, in order")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="runs per session count, interleaved across counts; N is judged on the median p99 "
+                             "(this machine is shared and its speed drifts) and on no errors in any run")
     parser.add_argument("--model", default="h36m-small-t25")
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
     parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")
@@ -202,22 +211,60 @@ def main() -> None:
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
               "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
-        for sessions in args.sweep or [args.sessions]:
-            result = asyncio.run(run_load(port, server.pid, sessions, duration, args.model, joints,
-                                          args.http_rate, args.rss_every))
-            results.append(result)
-            print_row(result)
+        for _ in range(max(1, args.repeats)):
+            for sessions in args.sweep or [args.sessions]:
+                result = run_event_loop(run_load(port, server.pid, sessions, duration, args.model, joints,
+                                                 args.http_rate, args.rss_every))
+                results.append(result)
+                print_row(result)
     finally:
         server.terminate()
         server.wait(timeout=30)
-    held = [r["sessions"] for r in results if r["p99_ms"] < LATE_MS and r["errors"] + r["http_errors"] == 0]
+    summary = summarise(results)
+    if args.repeats > 1:
+        print_summary(summary)
+    held = [s["sessions"] for s in summary if s["median_p99_ms"] < LATE_MS and s["errors"] == 0]
     ceiling = flop_ceiling(args.model)
     print(f"\nlargest N with p99 < {LATE_MS:.0f} ms and no errors: {max(held) if held else 'none'}; "
           f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"model": args.model, "runs": results, "largest_n": max(held) if held else None,
+        args.json.write_text(json.dumps({"model": args.model, "runs": results, "summary": summary,
+                                         "largest_n": max(held) if held else None,
                                          "flop_ceiling_sessions": ceiling}, indent=1))
+
+
+def summarise(results: list[dict]) -> list[dict]:
+    """Per session count over its runs: medians of the rates and latencies, the p99 range, and sums of
+    what went wrong."""
+    rows = []
+    for sessions in sorted({r["sessions"] for r in results}):
+        runs = [r for r in results if r["sessions"] == sessions]
+
+        def median(key: str) -> float:
+            return float(np.median([r[key] for r in runs]))
+
+        rows.append({
+            "sessions": sessions, "runs": len(runs), "median_p50_ms": median("p50_ms"),
+            "median_p99_ms": median("p99_ms"), "min_p99_ms": min(r["p99_ms"] for r in runs),
+            "max_p99_ms": max(r["p99_ms"] for r in runs), "median_predictions_per_s": median("predictions_per_s"),
+            "dropped": sum(r["dropped"] for r in runs), "expected": sum(r["expected"] for r in runs),
+            "late": sum(r["late"] for r in runs), "errors": sum(r["errors"] + r["http_errors"] for r in runs),
+            "rss_min_mib": min(r["rss_start_mib"] for r in runs), "rss_max_mib": max(r["rss_end_mib"] for r in runs),
+            "median_server_cores": median("server_cores"), "median_load_client_cores": median("load_client_cores"),
+        })
+    return rows
+
+
+def print_summary(summary: list[dict]) -> None:
+    print("\n| sessions at 25 fps | runs | p50 ms | p99 ms (median) | p99 range ms | predictions/s | dropped | "
+          "late > 40 ms | errors | server RSS MiB | server cores | load client cores |\n"
+          "|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for s in summary:
+        print(f"| {s['sessions']} | {s['runs']} | {s['median_p50_ms']:.1f} | {s['median_p99_ms']:.1f} | "
+              f"{s['min_p99_ms']:.1f}-{s['max_p99_ms']:.1f} | {s['median_predictions_per_s']:.0f} | "
+              f"{s['dropped']} of {s['expected']} | {s['late']} | {s['errors']} | {s['rss_min_mib']:.0f} -> "
+              f"{s['rss_max_mib']:.0f} | {s['median_server_cores']:.2f} | {s['median_load_client_cores']:.2f} |")
 
 
 if __name__ == "__main__":
