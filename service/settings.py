@@ -11,6 +11,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 BUNDLED_MODELS = Path(__file__).parent / "models"
 
 
+def usable_cores() -> int:
+    """Cores this process may run on: a container's cpuset counts, where the OS can say so."""
+    if hasattr(os, "sched_getaffinity"):  # Linux; not macOS or Windows
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="MGCN_", extra="ignore")
 
@@ -20,9 +27,9 @@ class Settings(BaseSettings):
     threads: int = Field(1, ge=1, description="onnxruntime intra-op threads per batch; cores for the paper preset's "
                                                  "single-stream latency")
     allow_spinning: bool = Field(False, description="onnxruntime thread spinning: lower latency, busier cores")
-    inference_lanes: int = Field(default_factory=lambda: len(os.sched_getaffinity(0)), ge=1, le=64,
-                                 description="batches of one model in flight at once, one per usable core (cpuset) by default: "
-                                             "a batch starts while the previous one still runs")
+    inference_lanes: int = Field(default_factory=usable_cores, ge=1,
+                                 description="batches of one model in flight at once (default: one per usable core, "
+                                             "cpuset included): a batch starts while the previous one still runs")
     max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
     max_wait_ms: float = Field(2.0, ge=0.0, le=100.0, description="longest a window waits for a batch to fill")
     max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")

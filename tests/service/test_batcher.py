@@ -1,8 +1,12 @@
-"""The micro-batcher: callers get their own answers, lanes overlap batches, stop drains the queue."""
+"""The micro-batcher: callers get their own answers, lanes overlap batches, stop drains the queue, and the
+default lane count follows the usable cores."""
 
 from __future__ import annotations
 
 import asyncio
+import os
+import subprocess
+import sys
 import threading
 import time
 
@@ -74,3 +78,13 @@ def test_stop_answers_everything_already_queued(registry):
 
     answers = asyncio.run(scenario())
     np.testing.assert_allclose(np.concatenate(answers), model.predict(inputs), atol=1e-3)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU affinity is a Linux feature")
+def test_default_lanes_follow_the_cores_this_process_may_use():
+    """A container's cpuset (here: an affinity of one core) sets the default lane count, not the host's cores."""
+    probe = ("import os; os.sched_setaffinity(0, {min(os.sched_getaffinity(0))}); "
+             "from service.settings import Settings; print(Settings().inference_lanes)")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
+                            env={k: v for k, v in os.environ.items() if k != "MGCN_INFERENCE_LANES"})
+    assert result.stdout.strip() == "1"
