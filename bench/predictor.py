@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model import build_model  # noqa: E402
 from model.export import export_onnx  # noqa: E402
 from model.info import cost  # noqa: E402
+from service.registry import session_options  # noqa: E402
 
 BATCHES = (1, 8, 32, 64)
 
@@ -92,12 +93,9 @@ def matmul_shape_floor_ms(network: torch.nn.Module, observed: torch.Tensor, thre
 
 
 def session(path: Path, threads: int) -> onnxruntime.InferenceSession:
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.add_session_config_entry("session.intra_op.allow_spinning", "1")
-    return onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    """The service's session options, with spinning on: best-case latency on an otherwise idle machine."""
+    return onnxruntime.InferenceSession(str(path), session_options(threads, allow_spinning=True),
+                                        providers=["CPUExecutionProvider"])
 
 
 def latencies_ms(run, repeats: int) -> list[float]:

@@ -13,7 +13,7 @@ import onnx
 import onnxruntime
 import torch
 
-from model.data import default_data_root, get_dataset, load_split
+from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
 from model.mgcn import MGCN
@@ -99,13 +99,16 @@ def make_card(name: str, network: MGCN, state: dict, validation: dict | None, pa
     }
 
 
-def validation_summary(network: MGCN, dataset: str, root: Path | None) -> dict | None:
-    """srnn8 and 256 averages on the validation split, model and zero velocity, 32-joint and used joints."""
-    spec = get_dataset(dataset)
+def validation_sequences(spec: DatasetSpec, root: Path | None) -> list[Sequence] | None:
+    """The validation split, read once for both the card's accuracy and the parity check; None without data."""
     try:
-        sequences = load_split(spec, "val", root or default_data_root())
+        return load_split(spec, "val", root or default_data_root())
     except FileNotFoundError:
         return None
+
+
+def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
+    """srnn8 and 256 averages on the validation split, model and zero velocity, 32-joint and used joints."""
     from model.train import torch_predictor
 
     results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon)
@@ -119,30 +122,29 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
                       preset: str | None = None) -> Path:
     network, state = load_network(checkpoint)
     state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
-    name = name or f"{state['dataset']}-{state.get('preset', 'custom')}-t{network.config.horizon}"
+    name = name or f"{state['dataset']}-{state['preset']}-t{network.config.horizon}"
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.onnx"
-    validation = validation_summary(network, state["dataset"], data_root)
+    spec = get_dataset(state["dataset"])
+    sequences = validation_sequences(spec, data_root)
+    validation = None if sequences is None else validation_summary(network, spec, sequences)
     export_onnx(network, path)
-    parity = parity_mm(network, path, _parity_windows(state["dataset"], data_root))
+    parity = parity_mm(network, path, _parity_windows(spec, sequences))
     if parity > PARITY_LIMIT_MM:
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
     attach_card(path, make_card(name, network, state, validation, parity))
     return path
 
 
-def _parity_windows(dataset: str, data_root: Path | None) -> np.ndarray:
+def _parity_windows(spec: DatasetSpec, sequences: list[Sequence] | None) -> np.ndarray:
     """Real validation windows where the data is present, else synthetic moving poses."""
-    spec = get_dataset(dataset)
     used = list(spec.skeleton.used_joints)
-    try:
-        sequences = load_split(spec, "val", data_root or default_data_root())
+    if sequences is not None:
         windows = [s.positions[i:i + INPUT_FRAMES, used] for s in sequences[:8] for i in (0, len(s.positions) // 2)]
         return np.stack(windows).reshape(len(windows), INPUT_FRAMES, -1)
-    except FileNotFoundError:
-        rng = np.random.default_rng(0)
-        base = rng.normal(scale=300, size=(16, 1, 3 * len(used)))
-        return base + rng.normal(scale=5, size=(16, 1, 3 * len(used))) * np.arange(INPUT_FRAMES)[None, :, None]
+    rng = np.random.default_rng(0)
+    base = rng.normal(scale=300, size=(16, 1, 3 * len(used)))
+    return base + rng.normal(scale=5, size=(16, 1, 3 * len(used))) * np.arange(INPUT_FRAMES)[None, :, None]
 
 
 def main(argv: list[str] | None = None) -> None:

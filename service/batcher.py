@@ -108,8 +108,9 @@ class MicroBatcher:
     async def _infer(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending]) -> None:
         name = self.model.card.name
         started = time.perf_counter()
+        queue_seconds = METRICS.queue_seconds.labels(model=name)  # one label lookup a batch, not a window
         for pending in batch:
-            METRICS.queue_seconds.labels(model=name).observe(started - pending.queued_at)
+            queue_seconds.observe(started - pending.queued_at)
         try:
             windows = np.stack([p.window for p in batch])
             future = await loop.run_in_executor(self._executor, self.model.predict, windows)

@@ -65,15 +65,21 @@ class ModelCard:
         return result
 
 
+def session_options(threads: int, allow_spinning: bool) -> onnxruntime.SessionOptions:
+    """How the service runs every model (the predictor benchmark runs them the same way)."""
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
+    return options
+
+
 class LoadedModel:
     """One ONNX model ready to predict batches; onnxruntime's run() is safe to call from many threads."""
 
     def __init__(self, path: Path, settings: Settings) -> None:
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads = settings.threads
-        options.inter_op_num_threads = 1
-        options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
-        options.add_session_config_entry("session.intra_op.allow_spinning", "1" if settings.allow_spinning else "0")
+        options = session_options(settings.threads, settings.allow_spinning)
         try:
             self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         except Exception as error:  # onnxruntime raises its own exception types for corrupt files

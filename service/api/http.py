@@ -11,6 +11,7 @@ from fastapi import APIRouter, Depends, Request
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from starlette.responses import Response
 
+from service import logs
 from service.api.errors import ErrorCode, ServiceError
 from service.api.schemas import (
     ErrorBody, Health, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
@@ -104,7 +105,7 @@ async def _predict_one(engine: Engine, body: PredictRequest | PredictBatchReques
 
 def _prediction_body(model, horizon: int, units: str, started: float, **frames) -> dict:
     return {"model": model.card.name, "horizon": horizon, "fps": model.card.fps, "units": units, **frames,
-            "latency_ms": round((time.perf_counter() - started) * 1000, 3)}
+            "latency_ms": logs.monotonic_ms(started)}
 
 
 @api.post("/predict", response_model=Prediction)
@@ -125,10 +126,14 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     return json_response(_prediction_body(model, horizon, body.units, started, predictions=frames))
 
 
+def _unknown_session() -> ServiceError:
+    return ServiceError(ErrorCode.unknown_session, "no such session (expired, deleted or never created)")
+
+
 def _session_or_404(engine: Engine, session_id: str) -> Session:
     session = engine.sessions.get(session_id)
     if session is None:
-        raise ServiceError(ErrorCode.unknown_session, "no such session (expired, deleted or never created)")
+        raise _unknown_session()
     return session
 
 
@@ -179,5 +184,5 @@ def get_session(session_id: str, engine: EngineDep) -> Response:
 @api.delete("/sessions/{session_id}", status_code=204)
 def delete_session(session_id: str, engine: EngineDep) -> Response:
     if not engine.sessions.delete(session_id):
-        raise ServiceError(ErrorCode.unknown_session, "no such session (expired, deleted or never created)")
+        raise _unknown_session()
     return Response(status_code=204)

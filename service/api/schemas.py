@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from service.frames import Frame, Layout, Units
+
+MAX_HORIZON = 100  # frames a request may ask for; the model decides what it serves
 
 Point = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z")]
 Pose = Annotated[list[Point], Field(min_length=1, max_length=64, description="[joints][3]")]
@@ -14,15 +18,15 @@ Window = Annotated[list[Pose], Field(min_length=10, max_length=10, description="
 class PoseOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    units: Literal["mm", "m"] = Field("mm", description="units of the poses sent and returned")
-    layout: Literal["model", "h36m32", "cmu38"] = Field(
+    units: Units = Field("mm", description="units of the poses sent and returned")
+    layout: Layout = Field(
         "model", description="'model': the model's joints in its order; 'h36m32'/'cmu38': the full tree")
-    frame: Literal["model", "world"] = Field(
+    frame: Frame = Field(
         "model", description="'world': global position and heading present (full-tree layout only)")
 
 
 class ModelSelection(PoseOptions):
-    horizon: int | None = Field(None, ge=1, le=100, description="future frames (10 = 400 ms, 25 = 1 s)")
+    horizon: int | None = Field(None, ge=1, le=MAX_HORIZON, description="future frames (10 = 400 ms, 25 = 1 s)")
     model: str | None = Field(None, max_length=100, description="model name; default: the one for the horizon")
 
 

@@ -11,6 +11,7 @@ import asyncio
 import struct
 import time
 from collections import deque
+from typing import get_args
 
 import numpy as np
 import orjson
@@ -18,9 +19,10 @@ from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.api.errors import ErrorCode, ServiceError
+from service.api.schemas import MAX_HORIZON
 from service.api.security import key_matches, offered_key
 from service.engine import Engine
-from service.frames import PoseFormat
+from service.frames import Frame, Layout, PoseFormat, Units
 from service.metrics import METRICS
 from service.sessions import Session, SessionLimitReached
 
@@ -31,6 +33,7 @@ CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG,
 BINARY_HEADER = struct.Struct("<q")  # pose: int64 seq, then float32 joints*3
 PREDICTION_HEADER = struct.Struct("<qf")  # prediction: int64 seq, float32 latency_ms, then float32 frames
 MAX_CONTROL_BACKLOG = 64
+POSE_OPTIONS = {"units": get_args(Units), "layout": get_args(Layout), "frame": get_args(Frame)}
 
 
 class _Outbox:
@@ -196,7 +199,8 @@ class StreamConnection:
             return
         horizon, every = body.get("horizon"), body.get("every", 1)
         encoding = body.get("encoding", "json")
-        if horizon is not None and (not isinstance(horizon, int) or isinstance(horizon, bool) or not 1 <= horizon <= 100):
+        if horizon is not None and (not isinstance(horizon, int) or isinstance(horizon, bool)
+                                    or not 1 <= horizon <= MAX_HORIZON):
             raise ServiceError(ErrorCode.unsupported_horizon, "horizon must be an integer, e.g. 10 or 25")
         if not isinstance(every, int) or isinstance(every, bool) or not 1 <= every <= 1000:
             raise ServiceError(ErrorCode.invalid_request, "every must be an integer from 1 to 1000")
@@ -205,11 +209,10 @@ class StreamConnection:
         model_name = body.get("model")
         if model_name is not None and not isinstance(model_name, str):
             raise ServiceError(ErrorCode.invalid_request, "model must be a string")
-        options = {k: body[k] for k in ("units", "layout", "frame") if k in body}
-        checks = {"units": ("mm", "m"), "layout": ("model", "h36m32", "cmu38"), "frame": ("model", "world")}
+        options = {k: body[k] for k in POSE_OPTIONS if k in body}
         for key, value in options.items():
-            if value not in checks[key]:
-                raise ServiceError(ErrorCode.invalid_request, f"{key} must be one of {list(checks[key])}")
+            if value not in POSE_OPTIONS[key]:
+                raise ServiceError(ErrorCode.invalid_request, f"{key} must be one of {list(POSE_OPTIONS[key])}")
         fmt = PoseFormat(**options)
         model, horizon = self.engine.resolve(model_name, horizon, fmt)
         try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import struct
 import time
@@ -108,23 +109,25 @@ def _ready(message: str | bytes) -> dict:
 
 
 class _Base:
-    def __init__(self, base_url: str, api_key: str | None, units: str | None, layout: str | None,
-                 frame: str | None) -> None:
+    """What both clients share: URLs, the API key, pose options, and an httpx client of `_http_class`."""
+
+    _http_class: type[httpx.Client] | type[httpx.AsyncClient]
+
+    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
+                 units: str | None = None, layout: str | None = None, frame: str | None = None,
+                 timeout: float = 10.0) -> None:
         self.base_url = base_url.rstrip("/")
         self.ws_url = self.base_url.replace("http", "ws", 1) + "/v1/stream"
         self.api_key = api_key
         self.options = _options(units, layout, frame)
         self.headers = {"X-API-Key": api_key} if api_key else {}
+        self.http = self._http_class(base_url=self.base_url, headers=self.headers, timeout=timeout)
 
 
 class MotionClient(_Base):
     """Synchronous client. Poses are numpy arrays (frames, joints, 3) in the client's units and layout."""
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
-                 units: str | None = None, layout: str | None = None, frame: str | None = None,
-                 timeout: float = 10.0) -> None:
-        super().__init__(base_url, api_key, units, layout, frame)
-        self.http = httpx.Client(base_url=self.base_url, headers=self.headers, timeout=timeout)
+    _http_class = httpx.Client
 
     def __enter__(self) -> "MotionClient":
         return self
@@ -246,11 +249,7 @@ class Session:
 class AsyncMotionClient(_Base):
     """The same API as MotionClient, for asyncio code."""
 
-    def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
-                 units: str | None = None, layout: str | None = None, frame: str | None = None,
-                 timeout: float = 10.0) -> None:
-        super().__init__(base_url, api_key, units, layout, frame)
-        self.http = httpx.AsyncClient(base_url=self.base_url, headers=self.headers, timeout=timeout)
+    _http_class = httpx.AsyncClient
 
     async def __aenter__(self) -> "AsyncMotionClient":
         return self
@@ -281,8 +280,6 @@ class AsyncMotionClient(_Base):
                      every: int = 1, encoding: str = "f32", fps: float | None = None,
                      drain_s: float = 2.0) -> AsyncIterator[StreamPrediction]:
         """Sends poses (paced at `fps` if given) and yields predictions as they arrive."""
-        import asyncio
-
         async with async_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
             await ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
             shape = _ready(await asyncio.wait_for(ws.recv(), 10))["frames_shape"]
