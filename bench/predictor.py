@@ -27,7 +27,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from model import build_model  # noqa: E402
-from model.export import export_onnx  # noqa: E402
+from model.export import export_onnx, fold_batch_norms  # noqa: E402
 from model.info import cost  # noqa: E402
 from service.registry import session_options  # noqa: E402
 
@@ -148,7 +148,7 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
     row["peak_fraction_b32"] = row["gflops_b32"] / peak
     row["flop_floor_ms"] = flops / (peak * 1e9) * 1000
     row["p50_over_floor"] = row["p50_ms"] / row["flop_floor_ms"]
-    folded = build_model(preset, horizon=horizon).fold_batch_norms()
+    folded = fold_batch_norms(build_model(preset, horizon=horizon))
     row["shape_floor_ms"] = matmul_shape_floor_ms(folded, torch.from_numpy(single), threads)
     row["p50_over_shape_floor"] = row["p50_ms"] / row["shape_floor_ms"]
     return row
@@ -186,6 +186,28 @@ def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> li
     return rows
 
 
+PEER_GRAPHS = {10: "simlpe_step.onnx", 25: "simlpe_rollout25.onnx"}  # the peer's graph for each of our horizons
+
+
+def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> list[dict]:
+    """Batch-1 latency of each shipped Human3.6M model against the peer's graph for the same horizon,
+    timed in alternating blocks in this run: the cost budget is at most 2x the peer's p50."""
+    rows = []
+    for path in sorted(models_dir.glob("h36m-*.onnx")):
+        card = json.loads(path.with_suffix(".json").read_text())
+        peer_path = peer_dir / PEER_GRAPHS[card["horizon"]]
+        ours, theirs = session(path, threads), session(peer_path, threads)
+        peer_input = theirs.get_inputs()[0]
+        poses = np.random.default_rng(0).normal(scale=300, size=(1, card["input_frames"], 66)).astype(np.float32)
+        history = np.random.default_rng(0).normal(scale=0.3, size=(1, peer_input.shape[1], 66)).astype(np.float32)
+        ours_ms, peer_ms = paired_latencies_ms([lambda: ours.run(None, {"poses": poses}),
+                                                lambda: theirs.run(None, {peer_input.name: history})], repeats)
+        rows.append({"model": card["name"], "horizon": card["horizon"], "p50_ms": statistics.median(ours_ms),
+                     "peer": peer_path.name, "peer_p50_ms": statistics.median(peer_ms),
+                     "ratio": statistics.median(ours_ms) / statistics.median(peer_ms)})
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["small", "paper"])
@@ -194,6 +216,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=300, help="timed runs for batch-1 latency")
     parser.add_argument("--int8", action="store_true", help="also quantise the shipped models (dynamic INT8)")
     parser.add_argument("--models", type=Path, default=Path(__file__).resolve().parents[1] / "service" / "models")
+    parser.add_argument("--peer", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "peers" / "simlpe",
+                        help="folder of the peer's ONNX graphs, timed beside the shipped models (skipped if absent)")
+    parser.add_argument("--peer-threads", type=int, default=1,
+                        help="threads for the side-by-side peer timing (1: the service's default per batch)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
 
@@ -203,6 +229,7 @@ def main() -> None:
         rows = [bench_model(p, h, args.threads, args.repeats, Path(tmp), peak)
                 for p in args.presets for h in args.horizons]
         int8 = bench_int8(args.models, args.threads, args.repeats, Path(tmp)) if args.int8 else []
+    peer = bench_peer(args.models, args.peer, args.peer_threads, args.repeats) if args.peer.is_dir() else []
     print("\n| preset | T | MFLOP | p50 ms | p99 ms | eager p50 ms | ORT/eager | pred/s b1 | b8 | b32 | b64 "
           "| GFLOP/s b32 | % of GEMM peak | p50 / FLOP floor | matmul-shape floor ms | p50 / shape floor |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -217,10 +244,14 @@ def main() -> None:
         for r in int8:
             print(f"| {r['model']} | {r['fp32_p50_ms']:.3f} | {r['int8_p50_ms']:.3f} | {r.get('fp32_val_mm', float('nan')):.2f} | "
                   f"{r.get('int8_val_mm', float('nan')):.2f} | {r.get('mpjpe_cost_pct', float('nan')):+.2f}% |")
+    if peer:
+        print(f"\n| shipped model | p50 ms | peer graph | peer p50 ms | ratio (budget <= 2x) |\n|---|---|---|---|---|")
+        for r in peer:
+            print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['peer']} | {r['peer_p50_ms']:.3f} | {r['ratio']:.2f}x |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"gemm_peak_gflops": peak, "threads": args.threads, "models": rows,
-                                         "int8": int8}, indent=1))
+                                         "int8": int8, "peer": peer}, indent=1))
 
 
 if __name__ == "__main__":

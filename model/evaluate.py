@@ -11,7 +11,7 @@ import numpy as np
 
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.evaluation import Predictor, evaluate, zero_velocity
-from model.windows import PROTOCOLS
+from model.windows import INPUT_FRAMES, PROTOCOLS
 
 JOINT_SETS = {"full": "32-joint (papers' convention)", "used": "used joints"}
 
@@ -32,15 +32,37 @@ def load_predictor(path: Path) -> tuple[Predictor, dict]:
 
     import torch
 
-    from model.mgcn import MGCN
-    from model.presets import make_config
-    from model.train import torch_predictor
+    from model.checkpoint import load_checkpoint, torch_predictor
 
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    network = MGCN(make_config("paper", **state["config"]))
-    network.load_state_dict(state["model"])
+    network, state = load_checkpoint(path)
     return torch_predictor(network, torch.device("cpu")), {
         "horizon": network.config.horizon, "dataset": state["dataset"], "model": str(path)}
+
+
+def load_peer(path: Path, units: str = "m") -> tuple[Predictor, dict]:
+    """Another project's ONNX model (e.g. siMLPe): input (batch, observed, J*3), output (batch, horizon, J*3).
+
+    Its observed frames and horizon are read from the graph's shapes; `units` is what it computes in.
+    """
+    import onnxruntime
+
+    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (inputs,), (outputs,) = session.get_inputs(), session.get_outputs()
+    observed_frames, horizon = inputs.shape[1], outputs.shape[1]
+    if not (isinstance(observed_frames, int) and isinstance(horizon, int)):
+        raise ValueError(f"{path}: frames must be fixed in the graph, got {inputs.shape} -> {outputs.shape}")
+    scale = {"m": 1000.0, "mm": 1.0}[units]
+
+    def predict(observed: np.ndarray) -> np.ndarray:
+        chunks = [session.run(None, {inputs.name: (observed[i:i + 256] / scale).astype(np.float32)})[0]
+                  for i in range(0, len(observed), 256)]
+        return np.concatenate(chunks) * scale
+    return predict, {"horizon": horizon, "observed_frames": observed_frames, "model": path.name}
+
+
+def first_frames(predict: Predictor, frames: int) -> Predictor:
+    """A longer-horizon predictor cut to its first `frames` frames: one model serving both horizons."""
+    return lambda observed: predict(observed)[:, :frames]
 
 
 def markdown(results: dict, title: str) -> str:
@@ -102,21 +124,37 @@ def main(argv: list[str] | None = None) -> None:
         description="MPJPE (mm) per action at 80..1000 ms under the srnn8 / 256 / all test windows, for a "
                     "checkpoint or ONNX model on a subject or test folder; without a model, zero velocity only.")
     parser.add_argument("model", nargs="?", type=Path, help="checkpoint .pt or exported .onnx")
+    parser.add_argument("--peer", type=Path, metavar="ONNX",
+                        help="score another project's ONNX model instead (e.g. ../shared/peers/simlpe/"
+                             "simlpe_rollout25.onnx): windows start earlier by its extra observed frames, "
+                             "so the scored future frames are the same as for our models")
+    parser.add_argument("--peer-units", choices=["m", "mm"], default="m", help="what the peer computes in")
     parser.add_argument("--dataset", choices=["h36m", "cmu"], help="default: the model's")
     parser.add_argument("--folder", help="subject or split folder (e.g. S11, S5, test) or a path; "
                                          "default: the dataset's validation split")
-    parser.add_argument("--horizon", type=int, choices=[10, 25], help="baseline-only runs: frames to score")
+    parser.add_argument("--horizon", type=int, choices=[10, 25],
+                        help="frames to score: for zero velocity, or a 25-frame model's first 10")
     parser.add_argument("--protocols", nargs="+", choices=PROTOCOLS, default=["srnn8", "256"])
     parser.add_argument("--data-root", type=Path, default=None)
     parser.add_argument("--json", type=Path, help="write the full results here")
     parser.add_argument("--figure", type=Path, help="write a PNG of a few predicted windows here")
     args = parser.parse_args(argv)
 
-    if args.model is not None:
+    if args.peer is not None:
+        if args.model is not None or args.figure:
+            parser.error("--peer takes no model and no --figure")
+        predict, about = load_peer(args.peer, args.peer_units)
+        horizon, dataset = about["horizon"], args.dataset or "h36m"
+        if args.horizon not in (None, horizon):
+            parser.error(f"the peer predicts {horizon} frames; --horizon {args.horizon} does not apply")
+    elif args.model is not None:
         predict, about = load_predictor(args.model)
         horizon, dataset = about["horizon"], args.dataset or about["dataset"]
-        if args.horizon not in (None, horizon):
-            parser.error(f"the model predicts {horizon} frames; --horizon {args.horizon} does not apply")
+        if args.horizon is not None and args.horizon > horizon:
+            parser.error(f"the model predicts {horizon} frames; --horizon {args.horizon} is beyond it")
+        if args.horizon is not None and args.horizon < horizon:  # score a longer model's first frames
+            horizon, predict = args.horizon, first_frames(predict, args.horizon)
+            about["model"] += f" (first {horizon} frames)"
     else:
         if args.dataset is None or args.horizon is None:
             parser.error("without a model, give --dataset and --horizon for the zero-velocity baseline")
@@ -128,7 +166,7 @@ def main(argv: list[str] | None = None) -> None:
     if not sequences:
         sys.exit(f"no {dataset} files found in {args.folder or 'the validation split'} under {root}")
     results = evaluate(predict or (lambda observed: zero_velocity(observed, horizon)), spec, sequences, horizon,
-                       tuple(args.protocols))
+                       tuple(args.protocols), about.get("observed_frames", INPUT_FRAMES))
     print(markdown(results, f"{about['model']} on {dataset} {args.folder or 'val'}, horizon {horizon}"))
     if args.json:
         args.json.write_text(json.dumps({"about": about, "folder": args.folder, "results": results}, indent=1))

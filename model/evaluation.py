@@ -10,7 +10,7 @@ from model.data import DatasetSpec, Sequence
 from model.metrics import horizon_frames, mpjpe_tables
 from model.windows import INPUT_FRAMES, protocol_windows
 
-Predictor = Callable[[np.ndarray], np.ndarray]  # (batch, 10, J*3) mm -> (batch, horizon, J*3) mm
+Predictor = Callable[[np.ndarray], np.ndarray]  # (batch, observed, J*3) mm -> (batch, horizon, J*3) mm
 
 
 def zero_velocity(observed: np.ndarray, horizon: int) -> np.ndarray:
@@ -19,10 +19,12 @@ def zero_velocity(observed: np.ndarray, horizon: int) -> np.ndarray:
 
 
 def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], horizon: int,
-             protocols: tuple[str, ...] = ("srnn8", "256")) -> dict:
+             protocols: tuple[str, ...] = ("srnn8", "256"), observed_frames: int = INPUT_FRAMES) -> dict:
     """{protocol: {action: {"model"|"zero_velocity": {"full"|"used": {ms: mm}}, "windows": n}}}.
 
     Actions whose files are missing get {"missing": True}; an "average" entry averages the others.
+    A predictor that observes more than 10 frames gets windows that start earlier by the difference,
+    so every predictor is scored on the same future frames.
     """
     skeleton = spec.skeleton
     used = list(skeleton.used_joints)
@@ -31,12 +33,13 @@ def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], h
     for protocol in protocols:
         table: dict = {}
         for action in spec.actions:
-            windows = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon)
+            windows = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon,
+                                       lead=observed_frames - INPUT_FRAMES)
             if len(windows) == 0:
                 table[action] = {"missing": True}
                 continue
-            observed = windows[:, :INPUT_FRAMES, used].reshape(len(windows), INPUT_FRAMES, -1)
-            future = windows[:, INPUT_FRAMES:].astype(np.float64)
+            observed = windows[:, :observed_frames, used].reshape(len(windows), observed_frames, -1)
+            future = windows[:, observed_frames:].astype(np.float64)
             entry: dict = {"windows": len(windows)}
             candidates = {"model": lambda: predict(observed), "zero_velocity": lambda: zero_velocity(observed, horizon)}
             for name, run in candidates.items():

@@ -12,12 +12,13 @@ import numpy as np
 import onnx
 import onnxruntime
 import torch
+from torch import nn
 
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
-from model.mgcn import MGCN
-from model.presets import make_config
+from model.checkpoint import load_checkpoint, torch_predictor
+from model.mgcn import MGCN, GraphConvLayer
 from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES
 
@@ -26,16 +27,40 @@ FPS = 25
 PARITY_LIMIT_MM = 0.01
 
 
-def load_network(checkpoint: Path) -> tuple[MGCN, dict]:
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    network = MGCN(make_config("paper", **state["config"]))
-    network.load_state_dict(state["model"])
-    return network.eval(), state
+class FoldedNorm(nn.Module):
+    """Inference-time batch norm (and the preceding bias) as one per-(node, feature) scale and shift."""
+
+    def __init__(self, scale: torch.Tensor, shift: torch.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("scale", scale)
+        self.register_buffer("shift", shift)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self.scale + self.shift
+
+
+def _fold_norm(layer: GraphConvLayer) -> None:
+    """Replaces a layer's batch norm by its running-statistics affine map, with the conv bias folded in."""
+    norm = layer.norm
+    features = layer.conv.bias.numel()
+    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+    shift = norm.bias + (layer.conv.bias.repeat(scale.numel() // features) - norm.running_mean) * scale
+    layer.conv.bias = None  # folded into the shift: no zero-add left in the exported graph
+    layer.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
+
+
+def fold_batch_norms(network: MGCN) -> MGCN:
+    """The inference form of a network, as a copy: batch norms folded into scale-and-shift constants."""
+    folded = copy.deepcopy(network).eval()
+    for layer in folded.modules():
+        if isinstance(layer, GraphConvLayer):
+            _fold_norm(layer)
+    return folded
 
 
 def export_onnx(network: MGCN, path: Path) -> None:
     """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis; `network` is untouched."""
-    network = copy.deepcopy(network).fold_batch_norms()
+    network = fold_batch_norms(network)
     example = torch.zeros(2, network.config.input_frames, 3 * get_skeleton(network.config.skeleton).num_used)
     torch.onnx.export(
         network, (example,), str(path), input_names=["poses"], output_names=["future"],
@@ -93,6 +118,7 @@ def make_card(name: str, network: MGCN, state: dict, validation: dict | None, pa
         "config": config.to_dict(),
         "dataset": state["dataset"],
         "training": {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
+                     "precision": state.get("precision", "fp32"),
                      "hardware": state.get("hardware", platform.machine()), "arguments": state.get("args", {})},
         "validation": validation,
         "parity_max_abs_mm": parity,
@@ -109,8 +135,6 @@ def validation_sequences(spec: DatasetSpec, root: Path | None) -> list[Sequence]
 
 def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
     """srnn8 and 256 averages on the validation split, model and zero velocity, 32-joint and used joints."""
-    from model.train import torch_predictor
-
     results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon)
     folder = ",".join(spec.splits["val"]) + (" (held-out files)" if "val" in spec.holdout_from.values() else "")
     return {"folder": folder, **{p: t["average"] for p, t in results.items()},
@@ -120,7 +144,7 @@ def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequenc
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
                       preset: str | None = None) -> Path:
-    network, state = load_network(checkpoint)
+    network, state = load_checkpoint(checkpoint)
     state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
     name = name or f"{state['dataset']}-{state['preset']}-t{network.config.horizon}"
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -2,15 +2,22 @@
 
 Nodes are coordinates (joint-major: joint j's x, y, z are nodes 3j, 3j+1, 3j+2); features are DCT
 coefficients of the padded sequence, lifted to `feature_dim`. Scales: s1 joints, s2 and s3 body
-components. `forward` takes raw observed poses in mm and returns the future in mm, so the DCT,
-padding and IDCT live inside the graph that gets exported.
+components. The network is the paper's three parts, as submodules:
+
+- `stm` (single-scale transform): per-component MLPs from joints to components (down) and, in the
+  decoder, from component features back to joint nodes (up);
+- `sim` (scale interaction): stacks of per-scale residual GCNs followed by cross-scale attention
+  between adjacent scales (s1 <-> s2 <-> s3), each stack with a residual around it;
+- `decoder` (Eq. 9): coarse to fine over features on s1 nodes, then one graph convolution to DCT.
+
+`forward` takes raw observed poses in mm and returns the future in mm, so the DCT, padding and IDCT
+live inside the graph that gets exported.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -20,6 +27,11 @@ from model.skeleton import Skeleton, get_skeleton
 
 MM_PER_UNIT = 1000.0  # the network computes in metres: keeps tanh out of saturation on mm inputs
 SCALES = ("s1", "s2", "s3")
+# Cross-scale links (source, target) and their weights λ, as in the authors' code: only adjacent
+# scales talk; s2, which hears from two neighbours, takes half of each.
+CROSS_SCALE_WEIGHTS: dict[tuple[str, str], float] = {
+    ("s2", "s1"): 1.0, ("s1", "s2"): 0.5, ("s3", "s2"): 0.5, ("s2", "s3"): 1.0,
+}
 
 
 def _coordinate_nodes(joint_positions: tuple[int, ...]) -> list[int]:
@@ -48,18 +60,6 @@ class NodeFeatureBatchNorm(nn.BatchNorm1d):
         return super().forward(x.flatten(1)).view_as(x)
 
 
-class FoldedNorm(nn.Module):
-    """Inference-time batch norm (and the preceding bias) as one per-(node, feature) scale and shift."""
-
-    def __init__(self, scale: torch.Tensor, shift: torch.Tensor) -> None:
-        super().__init__()
-        self.register_buffer("scale", scale)
-        self.register_buffer("shift", shift)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self.scale + self.shift
-
-
 class GraphConvLayer(nn.Module):
     """Graph convolution, batch norm over (node, feature), tanh, dropout."""
 
@@ -71,17 +71,6 @@ class GraphConvLayer(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.dropout(torch.tanh(self.norm(self.conv(x))))
-
-    def fold_norm(self) -> None:
-        """Replaces the batch norm by its running-statistics affine map, with the conv bias folded in."""
-        norm = self.norm
-        if not isinstance(norm, NodeFeatureBatchNorm):
-            return
-        features = self.conv.bias.numel()
-        scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-        shift = norm.bias + (self.conv.bias.repeat(scale.numel() // features) - norm.running_mean) * scale
-        self.conv.bias = None  # folded into the shift: no zero-add left in the exported graph
-        self.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
 
 
 class ResidualGraphBlock(nn.Module):
@@ -96,6 +85,9 @@ class ResidualGraphBlock(nn.Module):
         return x + self.layers(x)
 
 
+Groups = list[tuple[list[int], list[int]]]  # (source nodes, target nodes) per component
+
+
 class ComponentMLP(nn.Module):
     """One two-layer MLP per body component, mapping that component's source nodes to its target nodes.
 
@@ -104,8 +96,7 @@ class ComponentMLP(nn.Module):
     component) and splitting (component -> joints).
     """
 
-    def __init__(self, source_nodes: int, target_nodes: int, groups: list[tuple[list[int], list[int]]],
-                 hidden: int) -> None:
+    def __init__(self, source_nodes: int, target_nodes: int, groups: Groups, hidden: int) -> None:
         super().__init__()
         mask_in = torch.zeros(len(groups) * hidden, source_nodes)
         mask_out = torch.zeros(target_nodes, len(groups) * hidden)
@@ -128,7 +119,7 @@ class ComponentMLP(nn.Module):
 class ComponentMean(nn.Module):
     """Table V's ablation of STM: components are the mean of their joints, split back by copying."""
 
-    def __init__(self, source_nodes: int, target_nodes: int, groups: list[tuple[list[int], list[int]]]) -> None:
+    def __init__(self, source_nodes: int, target_nodes: int, groups: Groups) -> None:
         super().__init__()
         matrix = torch.zeros(target_nodes, source_nodes)
         for sources, targets in groups:
@@ -141,9 +132,29 @@ class ComponentMean(nn.Module):
         return self.matrix @ x
 
 
-def _component_groups(members: tuple[tuple[int, ...], ...]) -> list[tuple[list[int], list[int]]]:
-    """(member joints' nodes, component's nodes) per component."""
-    return [(_coordinate_nodes(m), _coordinate_nodes((c,))) for c, m in enumerate(members)]
+class SingleScaleTransform(nn.Module):
+    """STM: joints -> components (`down`, on DCT inputs) and components -> joints (`up`, on features)."""
+
+    def __init__(self, skeleton: Skeleton, config: MGCNConfig) -> None:
+        super().__init__()
+        joints = 3 * skeleton.num_used
+        down: dict[str, Groups] = {
+            "s2": [(_coordinate_nodes(m), _coordinate_nodes((c,))) for c, m in enumerate(skeleton.components_s2)],
+            "s3": [(_coordinate_nodes(m), _coordinate_nodes((c,))) for c, m in enumerate(skeleton.components_s3)],
+        }
+
+        def component_map(source_nodes: int, target_nodes: int, groups: Groups) -> nn.Module:
+            if config.stm == "mean":
+                return ComponentMean(source_nodes, target_nodes, groups)
+            return ComponentMLP(source_nodes, target_nodes, groups, config.stm_hidden)
+
+        self.down = nn.ModuleDict({s: component_map(joints, 3 * len(g), g) for s, g in down.items()})
+        self.up = nn.ModuleDict({s: component_map(3 * len(g), joints, [(t, src) for src, t in g])
+                                 for s, g in down.items()})
+
+    def scales(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:
+        """s1 DCT coefficients -> every scale's coefficients."""
+        return {"s1": coefficients, **{s: self.down[s](coefficients) for s in ("s2", "s3")}}
 
 
 def _mlp(features: int, hidden: int) -> nn.Sequential:
@@ -151,103 +162,115 @@ def _mlp(features: int, hidden: int) -> nn.Sequential:
                          nn.Linear(hidden, features))
 
 
-class CrossScaleBlock(nn.Module):
-    """Adds source-scale features to the target scale through attention softmax(q_t k_s^T)."""
-
-    def __init__(self, features: int, hidden: int) -> None:
-        super().__init__()
-        self.query = _mlp(features, hidden)
-        self.key = _mlp(features, hidden)
-
-    def forward(self, target: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
-        attention = torch.softmax(_rowwise(self.query, target) @ _rowwise(self.key, source).transpose(1, 2), dim=-1)
-        return attention @ source
-
-
 def _rowwise(mlp: nn.Module, x: torch.Tensor) -> torch.Tensor:
     """Runs a features -> features MLP on (batch * nodes, features): 2-D inputs export as Gemm with the bias fused."""
     return mlp(x.flatten(0, 1)).view_as(x)
+
+
+class CrossScaleBlock(nn.Module):
+    """Source-scale features for every target node through attention softmax(h_t h_s^T) over source nodes."""
+
+    def __init__(self, features: int, hidden: int) -> None:
+        super().__init__()
+        self.target_embedding = _mlp(features, hidden)
+        self.source_embedding = _mlp(features, hidden)
+
+    def attention(self, target: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+        """(batch, target nodes, source nodes); each row sums to one."""
+        scores = _rowwise(self.target_embedding, target) @ _rowwise(self.source_embedding, source).transpose(1, 2)
+        return torch.softmax(scores, dim=-1)
+
+    def forward(self, target: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
+        return self.attention(target, source) @ source
+
+
+class ScaleInteraction(nn.Module):
+    """One SIM stack: a residual GCN per scale, then λ-weighted cross-scale blocks, with a residual around it."""
+
+    def __init__(self, nodes: dict[str, int], config: MGCNConfig) -> None:
+        super().__init__()
+        self.gcn = nn.ModuleDict({
+            s: nn.Sequential(*[ResidualGraphBlock(nodes[s], config.feature_dim, config.dropout)
+                               for _ in range(config.gcn_blocks)])
+            for s in SCALES
+        })
+        links = CROSS_SCALE_WEIGHTS if config.cross_scale else {}
+        self.cross = nn.ModuleDict({f"{s}_to_{t}": CrossScaleBlock(config.feature_dim, config.cross_hidden)
+                                    for s, t in links})
+        self.links = dict(links)
+
+    def forward(self, h: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        g = {s: self.gcn[s](h[s]) for s in SCALES}
+        mixed = dict(g)
+        for (s, t), weight in self.links.items():
+            mixed[t] = mixed[t] + weight * self.cross[f"{s}_to_{t}"](g[t], g[s])
+        return {s: h[s] + mixed[s] for s in SCALES}
+
+
+class CoarseToFineDecoder(nn.Module):
+    """Eq. 9: component features are split onto s1 nodes and fused coarse to fine, then decoded to DCT.
+
+    coarse_to_fine: out = D1(h1 + D2(up2(h2) + D3(up3(h3))));
+    parallel (Table V's ablation, same parameters): out = D1(h1 + D2(up2(h2)) + D3(up3(h3))).
+    """
+
+    def __init__(self, joint_nodes: int, config: MGCNConfig) -> None:
+        super().__init__()
+        features = config.feature_dim
+        self.coarse_to_fine = config.decoder == "coarse_to_fine"
+        self.fuse = nn.ModuleDict({s: GraphConv(joint_nodes, features, features) for s in ("s2", "s3")})
+        self.to_dct = GraphConv(joint_nodes, features, config.sequence_frames)
+        with torch.no_grad():  # start near the global residual (zero velocity), not metres off
+            self.to_dct.weight.mul_(1e-3)
+            self.to_dct.bias.zero_()
+
+    def forward(self, h1: torch.Tensor, up2: torch.Tensor, up3: torch.Tensor) -> torch.Tensor:
+        if self.coarse_to_fine:
+            fused = h1 + self.fuse["s2"](up2 + self.fuse["s3"](up3))
+        else:
+            fused = h1 + self.fuse["s2"](up2) + self.fuse["s3"](up3)
+        return self.to_dct(fused)
 
 
 class MGCN(nn.Module):
     def __init__(self, config: MGCNConfig) -> None:
         super().__init__()
         self.config = config
-        skeleton: Skeleton = get_skeleton(config.skeleton)
+        skeleton = get_skeleton(config.skeleton)
         frames, features = config.sequence_frames, config.feature_dim
-        s2, s3 = skeleton.components_s2, skeleton.components_s3
-        nodes = {"s1": 3 * skeleton.num_used, "s2": 3 * len(s2), "s3": 3 * len(s3)}
-        s3_over_s2 = [tuple(p) for p in skeleton.s3_to_s2]
-
-        down = {"s2": _component_groups(s2), "s3": _component_groups(s3)}
-        up = {
-            "s2->s1": [(t, s) for s, t in _component_groups(s2)],
-            "s3->s2": [(_coordinate_nodes((c,)), _coordinate_nodes(parts)) for c, parts in enumerate(s3_over_s2)],
-            "s3->s1": [(t, s) for s, t in _component_groups(s3)],
-        }
-        up_used = ("s2->s1", "s3->s2") if config.decoder == "coarse_to_fine" else ("s2->s1", "s3->s1")
-        up_nodes = {"s2->s1": ("s2", "s1"), "s3->s2": ("s3", "s2"), "s3->s1": ("s3", "s1")}
-
-        def component_map(source: str, target: str, groups):
-            if config.stm == "mean":
-                return ComponentMean(nodes[source], nodes[target], groups)
-            return ComponentMLP(nodes[source], nodes[target], groups, config.stm_hidden)
-
-        self.aggregate = nn.ModuleDict({s: component_map("s1", s, down[s]) for s in ("s2", "s3")})
-        self.split = nn.ModuleDict({k.replace("->", "_to_"): component_map(*up_nodes[k], up[k]) for k in up_used})
+        nodes = {"s1": 3 * skeleton.num_used, "s2": 3 * len(skeleton.components_s2),
+                 "s3": 3 * len(skeleton.components_s3)}
+        self.stm = SingleScaleTransform(skeleton, config)
         self.encode = nn.ModuleDict({s: GraphConvLayer(nodes[s], frames, features, config.dropout) for s in SCALES})
-        self.stacks = nn.ModuleList([
-            nn.ModuleDict({
-                s: nn.Sequential(*[ResidualGraphBlock(nodes[s], features, config.dropout)
-                                   for _ in range(config.gcn_blocks)])
-                for s in SCALES
-            })
-            for _ in range(config.sim_stacks)
-        ])
-        self.pairs = [(t, s) for t in SCALES for s in SCALES if t != s] if config.cross_scale else []
-        self.cross = nn.ModuleList([
-            nn.ModuleDict({f"{s}_to_{t}": CrossScaleBlock(features, config.cross_hidden) for t, s in self.pairs})
-            for _ in range(config.sim_stacks)
-        ])
-        self.decode = nn.ModuleDict({s: GraphConv(nodes[s], features, frames) for s in SCALES})
-        for decoder in self.decode.values():  # start near the global residual (zero velocity), not metres off
-            with torch.no_grad():
-                decoder.weight.mul_(1e-3)
-                decoder.bias.zero_()
+        self.sim = nn.ModuleList([ScaleInteraction(nodes, config) for _ in range(config.sim_stacks)])
+        self.decoder = CoarseToFineDecoder(nodes["s1"], config)
 
         dct = torch.tensor(dct_matrix(frames), dtype=torch.float32)
         self.register_buffer("dct", dct)
         self.register_buffer("idct", dct.T.contiguous())
         self.register_buffer("padding", torch.tensor(padding_indices(config.input_frames, config.horizon)))
 
-    def fold_batch_norms(self) -> "MGCN":
-        """Inference form for export: batch norms folded into scale-and-shift constants."""
-        for layer in self.modules():
-            if isinstance(layer, GraphConvLayer):
-                layer.fold_norm()
-        return self.eval()
+    def features(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Input DCT (batch, joint nodes, frames) -> every scale's SIM output features."""
+        inputs = self.stm.scales(coefficients)
+        h = {s: self.encode[s](inputs[s]) for s in SCALES}
+        for stack in self.sim:
+            h = stack(h)
+        return h
 
     def forward_sequence(self, observed_mm: torch.Tensor) -> torch.Tensor:
-        """(batch, input_frames, J*3) mm -> (batch, input_frames + horizon, J*3) mm, observed frames too."""
-        padded = observed_mm.index_select(1, self.padding) / MM_PER_UNIT
-        coefficients = (self.dct @ padded).transpose(1, 2)  # (batch, nodes, frames)
-        inputs = {"s1": coefficients, **{s: self.aggregate[s](coefficients) for s in ("s2", "s3")}}
-        h = {s: self.encode[s](inputs[s]) for s in SCALES}
-        for gcn, cross in zip(self.stacks, self.cross):
-            h = {s: gcn[s](h[s]) for s in SCALES}
-            if self.pairs:
-                added = {t: 0.0 for t in SCALES}
-                for t, s in self.pairs:
-                    added[t] = added[t] + cross[f"{s}_to_{t}"](h[t], h[s])
-                h = {s: h[s] + added[s] for s in SCALES}
-        out = {s: self.decode[s](h[s]) for s in SCALES}
-        if self.config.decoder == "coarse_to_fine":
-            s2 = out["s2"] + self.split["s3_to_s2"](out["s3"])
-            s1 = out["s1"] + self.split["s2_to_s1"](s2)
-        else:
-            s1 = out["s1"] + self.split["s2_to_s1"](out["s2"]) + self.split["s3_to_s1"](out["s3"])
-        coefficients = coefficients + s1  # global residual on the input DCT
-        return (self.idct @ coefficients.transpose(1, 2)) * MM_PER_UNIT
+        """(batch, input_frames, J*3) mm -> (batch, input_frames + horizon, J*3) mm, observed frames too.
+
+        The DCT, the global residual and the IDCT stay in float32 under a bf16 autocast: in bf16 a pose
+        of a metre would carry millimetres of rounding error; only the residual network runs in bf16.
+        """
+        with torch.autocast(observed_mm.device.type, enabled=False):
+            padded = observed_mm.float().index_select(1, self.padding) / MM_PER_UNIT
+            coefficients = (self.dct @ padded).transpose(1, 2)  # (batch, nodes, frames)
+        h = self.features(coefficients)
+        residual = self.decoder(h["s1"], self.stm.up["s2"](h["s2"]), self.stm.up["s3"](h["s3"]))
+        with torch.autocast(observed_mm.device.type, enabled=False):
+            return (self.idct @ (coefficients + residual.float()).transpose(1, 2)) * MM_PER_UNIT  # global residual
 
     def forward(self, observed_mm: torch.Tensor) -> torch.Tensor:
         """(batch, input_frames, J*3) mm -> (batch, horizon, J*3) mm: the contract export and service rely on."""

@@ -47,6 +47,19 @@ class Skeleton:
     def used_names(self) -> list[str]:
         return [self.joint_names[j] for j in self.used_joints]
 
+    def mirrored_used(self) -> list[int]:
+        """For each used joint, the used joint on the other side of the body (itself on the midline).
+
+        With x the lateral axis (see `hips`), a mirrored pose is x negated and these joints swapped.
+        """
+        position = {name: i for i, name in enumerate(self.used_names())}
+        swap = {"left_": "right_", "right_": "left_"}
+        result = []
+        for name in self.used_names():
+            side = next((prefix for prefix in swap if name.startswith(prefix)), None)
+            result.append(position[swap[side] + name[len(side):]] if side else position[name])
+        return result
+
     def used_parents(self) -> list[int]:
         """Parent of each used joint as a position in `used_joints` (-1: an unused ancestor)."""
         position = {j: i for i, j in enumerate(self.used_joints)}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import math
 import os
@@ -14,11 +15,17 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from model.checkpoint import read_checkpoint, torch_predictor
 from model.data import default_data_root, get_dataset, load_split
 from model.evaluation import evaluate
 from model.mgcn import MGCN
 from model.presets import PRESETS, make_config
-from model.windows import INPUT_FRAMES, training_windows
+from model.training import (PRECISION_CHOICES, Augmenter, Recipe, WeightAverage, make_optimizer, make_train_step,
+                            resolve_precision)
+from model.windows import training_windows
+
+SCHEDULES = ("step", "cosine")
+DEFAULT_EPOCHS = 100
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -32,22 +39,37 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small")
     parser.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
                         help="config override, e.g. stm=mean, cross_scale=false, decoder=parallel")
-    parser.add_argument("--epochs", type=int, default=100)
+    parser.add_argument("--epochs", type=int, default=None,
+                        help="default 100; with --resume, the run's own unless given (to extend it)")
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--lr", type=float, default=5e-4)
-    parser.add_argument("--lr-decay", type=float, default=0.96, help="multiplied in every --decay-every epochs")
+    parser.add_argument("--schedule", choices=sorted(SCHEDULES), default="step",
+                        help="step: x --lr-decay every --decay-every epochs (the paper); "
+                             "cosine: from --lr to 0 over --epochs")
+    parser.add_argument("--lr-decay", type=float, default=0.96, help="step schedule: factor per --decay-every epochs")
     parser.add_argument("--decay-every", type=int, default=2)
     parser.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
+    parser.add_argument("--velocity-weight", type=float, default=0.0,
+                        help="add this times the MPJPE of frame-to-frame velocities to the loss")
+    parser.add_argument("--reverse", type=float, default=0.0, help="probability of playing a window backwards")
+    parser.add_argument("--mirror", type=float, default=0.0, help="probability of a left/right mirrored window")
+    parser.add_argument("--ema", type=float, default=0.0,
+                        help="decay of an exponential moving average of the weights (0: off); "
+                             "validation and checkpoints then use the average")
     parser.add_argument("--stride", type=int, default=1, help="frames between training windows")
     parser.add_argument("--actions", nargs="*", default=None, help="train on these actions only")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this budget")
     parser.add_argument("--threads", type=int, default=os.cpu_count(), help="CPU threads for PyTorch")
+    parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
+                        help="auto: bf16 autocast where the CPU or GPU has a bf16 matrix unit, else fp32")
+    parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=False,
+                        help="torch.compile the forward and backward pass (slower on the CPUs measured: bench/train_step.py)")
     parser.add_argument("--data-root", type=Path, default=None, help="default: $MGCN_DATA_ROOT or ../shared/data")
     parser.add_argument("--out", type=Path, required=True, help="run folder")
     parser.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     parser.add_argument("--resume-lr", type=float, default=None,
-                        help="with --resume: continue the decay schedule from this learning rate instead")
+                        help="with --resume: scale the rest of the schedule so that it continues from this rate")
     return parser.parse_args(argv)
 
 
@@ -71,25 +93,39 @@ def _stack_used(sequences, used: list[int]) -> tuple[torch.Tensor, list[int]]:
     return torch.from_numpy(np.concatenate(parts)), offsets
 
 
-def mpjpe_loss(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean per-joint position error in mm over every frame and joint: the paper's training loss."""
-    return (predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1).mean()
+# What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with.
+RESUMED_ARGUMENTS = ("dataset", "horizon", "batch_size", "lr", "schedule", "lr_decay", "decay_every", "clip",
+                     "velocity_weight", "reverse", "mirror", "ema", "stride", "actions", "seed")
+
+
+def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
+    """Sets the recipe's arguments to a checkpoint's; a differing one on the command line is reported, not used.
+    The number of epochs is the run's own unless given, so a run can be extended."""
+    if args.epochs is None:
+        args.epochs = int(saved["epochs"])
+    for name in RESUMED_ARGUMENTS:
+        if name not in saved:
+            continue
+        value, current = saved[name], getattr(args, name)
+        if isinstance(value, str) and not isinstance(current, str):  # checkpoints that stored every value as text
+            value = ast.literal_eval(value)
+        if current != value:
+            print(f"resuming with the run's {name}={value!r} (not {current!r})")
+            setattr(args, name, value)
+
+
+def schedule_factor(kind: str, step: int, steps_per_epoch: int, args: argparse.Namespace) -> float:
+    """Learning-rate multiplier after `step` optimiser steps."""
+    epochs_done = step / steps_per_epoch
+    if kind == "step":
+        return args.lr_decay ** math.floor(epochs_done / args.decay_every)
+    return 0.5 * (1.0 + math.cos(math.pi * min(1.0, epochs_done / args.epochs)))
 
 
 def validation_score(results: dict) -> float:
     """The selection metric: 256-window average over actions and horizons, used joints, mm."""
     average = results["256"]["average"]["model"]["used"]
     return float(np.mean(list(average.values())))
-
-
-def torch_predictor(model: MGCN, device: torch.device, batch: int = 1024):
-    def predict(observed: np.ndarray) -> np.ndarray:
-        model.eval()
-        with torch.no_grad():
-            chunks = [model(torch.from_numpy(observed[i:i + batch]).float().to(device)).cpu().numpy()
-                      for i in range(0, len(observed), batch)]
-        return np.concatenate(chunks)
-    return predict
 
 
 def train(args: argparse.Namespace) -> Path:
@@ -101,12 +137,13 @@ def train(args: argparse.Namespace) -> Path:
     last_path, best_path, log_path = args.out / "last.pt", args.out / "best.pt", args.out / "log.jsonl"
 
     if args.resume and last_path.exists():
-        state = torch.load(last_path, map_location="cpu", weights_only=False)
-        config = make_config("paper", **state["config"])
+        config, state = read_checkpoint(last_path)
         preset = state.get("preset", args.preset)
+        restore_recipe(args, state["args"])
         print(f"resuming {last_path} after epoch {state['epoch']}")
     else:
         state, preset = None, args.preset
+        args.epochs = args.epochs or DEFAULT_EPOCHS
         overrides = dict(_parse_override(o) for o in args.override)
         config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon, **overrides)
         log_path.unlink(missing_ok=True)
@@ -123,64 +160,89 @@ def train(args: argparse.Namespace) -> Path:
     steps = torch.arange(length, device=device)
 
     model = MGCN(config).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=args.lr)
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=args.decay_every, gamma=args.lr_decay)
+    recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
+                    mirror_probability=args.mirror, clip=args.clip)
+    augment = Augmenter(spec.skeleton, recipe)
+    precision = resolve_precision(args.precision, device)
+    optimizer = make_optimizer(model, args.lr)
+    batch_size = min(args.batch_size, len(starts))
+    steps_per_epoch = len(starts) // batch_size  # the last partial batch is dropped: one shape to compile
+    lr_scale = 1.0
+    scheduler = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda step: lr_scale * schedule_factor(args.schedule, step, steps_per_epoch, args))
+    average = WeightAverage(model, args.ema) if args.ema else None
+    generator = torch.Generator(device="cpu").manual_seed(args.seed)
     first_epoch, best_score, elapsed_before = 1, math.inf, 0.0
     if state is not None:
-        model.load_state_dict(state["model"])
+        model.load_state_dict(state.get("training_model") or state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
+        if average is not None and state.get("averaged_steps"):
+            average.module.load_state_dict(state["model"])
+            average.updates = state["averaged_steps"]
         first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
         torch.set_rng_state(state["rng"])
+        if "generator" in state:
+            generator.set_state(state["generator"])
         if args.resume_lr is not None:
+            lr_scale = args.resume_lr / optimizer.param_groups[0]["lr"]
             for group in optimizer.param_groups:
                 group["lr"] = args.resume_lr
-            scheduler.base_lrs = [args.resume_lr for _ in scheduler.base_lrs]
+    step = make_train_step(model, optimizer, recipe, precision, args.compile)
+    evaluated = average.module if average is not None else model
 
     started = time.monotonic()
     budget_s = args.max_minutes * 60 if args.max_minutes else math.inf
-    generator = torch.Generator(device="cpu").manual_seed(args.seed)
     print(f"{len(windows)} training windows of {length} frames, {sum(p.numel() for p in model.parameters())} "
-          f"parameters, device {device}")
+          f"parameters, device {device}, precision {precision}, compile {'on' if args.compile else 'off'}")
     for epoch in range(first_epoch, args.epochs + 1):
         model.train()
         order = torch.randperm(len(starts), generator=generator).to(device)
-        batches = range(0, len(order), args.batch_size)
         total, count, stopped_early = 0.0, 0, False
-        with tqdm(batches, desc=f"epoch {epoch}", unit="batch", leave=False) as progress:
-            for first in progress:
-                target = frames[starts[order[first:first + args.batch_size]][:, None] + steps]
-                loss = mpjpe_loss(model.forward_sequence(target[:, :INPUT_FRAMES]), target)
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), args.clip)
-                optimizer.step()
-                total, count = total + loss.item() * len(target), count + len(target)
-                progress.set_postfix(loss_mm=f"{total / count:.2f}")
+        with tqdm(range(steps_per_epoch), desc=f"epoch {epoch}", unit="batch", leave=False,
+                  mininterval=10) as progress:
+            for index in progress:
+                batch = frames[starts[order[index * batch_size:(index + 1) * batch_size]][:, None] + steps]
+                loss = step(augment(batch, generator))
+                scheduler.step()
+                if average is not None:
+                    average.update(model)
+                total, count = total + loss.item() * len(batch), count + len(batch)
+                if index % 50 == 0:
+                    progress.set_postfix(loss_mm=f"{total / count:.2f}")
                 if time.monotonic() - started > budget_s:
                     stopped_early = True
                     break
-        scheduler.step()
-        results = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, ("256",))
+        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, ("256",))
         score = validation_score(results)
         seconds = elapsed_before + time.monotonic() - started
-        record = {"epoch": epoch, "train_mpjpe_mm": total / max(count, 1), "val_mpjpe_mm": score,
+        record = {"epoch": epoch, "train_loss_mm": total / max(count, 1), "val_mpjpe_mm": score,
                   "val_by_ms": results["256"]["average"]["model"]["full"], "lr": optimizer.param_groups[0]["lr"],
                   "seconds": round(seconds, 1), "complete": not stopped_early}
+        if average is not None:  # what the average gains over the live weights, measured every epoch
+            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, ("256",))
+            record["val_live_mpjpe_mm"] = validation_score(live)
         with log_path.open("a") as log:
             log.write(json.dumps(record) + "\n")
         print(json.dumps(record))
-        checkpoint = {
-            "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": model.state_dict(),
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "epoch": epoch,
-            "best_score": min(best_score, score), "seconds": seconds, "rng": torch.get_rng_state(),
+        # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
+        # enough to commit when a run continues in a later session).
+        weights = {
+            "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
+            "epoch": epoch, "seconds": seconds, "precision": precision,
             "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {args.threads} threads",
-            "args": {k: str(v) for k, v in vars(args).items()},
+            "args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()},
+        }
+        resumable = {
+            **weights, "training_model": model.state_dict() if average is not None else None,
+            "averaged_steps": average.updates if average is not None else 0,
+            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
         }
         if score < best_score:
             best_score = score
-            torch.save({**checkpoint, "val_mpjpe_mm": score}, best_path)
-        torch.save(checkpoint, last_path)
+            torch.save({**weights, "val_mpjpe_mm": score}, best_path)
+        torch.save(resumable, last_path)
         if stopped_early:
             print(f"stopped after the {args.max_minutes}-minute budget; resume with --resume")
             break

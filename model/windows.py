@@ -37,26 +37,31 @@ def srnn_starts(frames_1: int, frames_2: int, draws_per_subaction: int) -> list[
     return starts
 
 
-def protocol_windows(sequences: list[Sequence], action: str, protocol: str, length: int) -> np.ndarray:
-    """(windows, length, joints, 3) test windows of one action under `srnn8`, `256` or `all`.
+def protocol_windows(sequences: list[Sequence], action: str, protocol: str, length: int,
+                     lead: int = 0) -> np.ndarray:
+    """(windows, lead + length, joints, 3) test windows of one action under `srnn8`, `256` or `all`.
 
     `srnn8` and `256` alternate between sub-actions 1 and 2 (H3.6M); where an action has a single
     recording (CMU test files), both draws come from it. An action without files gives an empty array.
+    `lead` frames of extra history start each window earlier, so that a model that observes more frames
+    is scored on exactly the same future frames.
     """
     recordings = sorted((s.subaction, s.positions) for s in sequences if s.action == action)
     if not recordings:
-        return np.zeros((0, length, 0, 3), np.float32)
+        return np.zeros((0, lead + length, 0, 3), np.float32)
     if protocol == "all":
         return np.stack([
-            positions[start:start + length]
+            positions[start - lead:start + length]
             for _, positions in recordings
-            for start in range(len(positions) - length + 1)
+            for start in range(lead, len(positions) - length + 1)
         ])
     draws = {"srnn8": 4, "256": 128}.get(protocol)
     if draws is None:
         raise ValueError(f"unknown protocol {protocol!r}; known: {PROTOCOLS}")
     first, second = recordings[0][1], recordings[min(1, len(recordings) - 1)][1]
     if min(len(first), len(second)) < 170:  # the protocol draws from [16, frames - 150)
-        return np.zeros((0, length, first.shape[1], 3), np.float32)
+        return np.zeros((0, lead + length, first.shape[1], 3), np.float32)
     starts = srnn_starts(len(first), len(second), draws)
-    return np.stack([(first if sub == 1 else second)[start:start + length] for sub, start in starts])
+    if min(start for _, start in starts) < lead:
+        raise ValueError(f"{action}: {lead} frames of extra history reach before the recording's start")
+    return np.stack([(first if sub == 1 else second)[start - lead:start + length] for sub, start in starts])

@@ -67,3 +67,29 @@ def test_mgcn_eval_reproduces_the_reference_zero_velocity_on_s11(tmp_path):
             for ours, theirs in (("full", "mpjpe32"), ("used", "mpjpe22")):
                 for ms, value in expected[theirs].items():
                     assert abs(entry["zero_velocity"][ours][ms] - value) < 0.01, (protocol, action, ms)
+
+
+def test_windows_with_lead_end_on_the_same_future_frames():
+    sequences = [ramp_sequence("eating", 1, 1000), ramp_sequence("eating", 2, 800)]
+    plain = protocol_windows(sequences, "eating", "srnn8", 35)
+    led = protocol_windows(sequences, "eating", "srnn8", 35, lead=40)
+    assert led.shape == (8, 75, 32, 3)
+    np.testing.assert_array_equal(led[:, 40:], plain)
+    np.testing.assert_array_equal(led[:, 0, 0, 0], plain[:, 0, 0, 0] - 40)
+
+
+def test_mgcn_eval_scores_the_peer_on_the_same_future_frames_as_its_published_table(tmp_path):
+    """siMLPe's ONNX, given 50 frames that end where ours begin predicting, reproduces its measured S11 table."""
+    require_data("h36m", "S11")
+    peer = REFERENCE.parents[1] / "peers" / "simlpe"
+    if not (peer / "simlpe_rollout25.onnx").exists():
+        pytest.skip(f"peer model not present in {peer}")
+    out = tmp_path / "peer.json"
+    mgcn_eval(["--peer", str(peer / "simlpe_rollout25.onnx"), "--folder", "S11", "--protocols", "srnn8", "256",
+               "--json", str(out)])
+    results = json.loads(out.read_text())["results"]
+    for protocol in ("srnn8", "256"):
+        published = json.loads((peer / f"S11_{protocol}.json").read_text())["rows"]
+        for action, expected in published.items():
+            for ms, value in expected["simlpe32"].items():
+                assert abs(results[protocol][action]["model"]["full"][ms] - value) < 0.05, (protocol, action, ms)

@@ -1,0 +1,159 @@
+"""Training throughput: windows/s of one full optimisation step per preset, over the settings that matter.
+
+    python bench/train_step.py --json bench/results/train_step.json
+
+Times the same step `mgcn-train` runs (model.training.make_train_step): forward, MPJPE loss,
+backward, clip, Adam. Every setting gets warm-up steps (compilation included), then timed blocks;
+settings are interleaved block by block so that a slow spell of this shared machine hits all of them.
+Inputs are random windows of realistic scale: throughput does not depend on the data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import platform
+import importlib.util
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model import build_model  # noqa: E402
+from model.training import Recipe, bf16_unit, make_optimizer, make_train_step  # noqa: E402
+
+
+@dataclass(frozen=True)
+class Setting:
+    preset: str
+    precision: str
+    compile: bool
+    threads: int
+    batch: int
+
+    @property
+    def label(self) -> str:
+        return (f"{self.preset} {self.precision} {'compiled' if self.compile else 'eager'} "
+                f"{self.threads}t b{self.batch}")
+
+
+def settings_for(preset: str, batches: list[int], default_batch: int, threads: list[int]) -> list[Setting]:
+    """Every precision x compile x threads at the default batch, and every batch (eager) at each precision."""
+    grid = {Setting(preset, p, c, t, default_batch)
+            for p, c, t in itertools.product(("fp32", "bf16"), (False, True), threads)}
+    grid |= {Setting(preset, p, False, max(threads), b) for p, b in itertools.product(("fp32", "bf16"), batches)}
+    return sorted(grid, key=lambda s: (s.batch, s.threads, s.precision, s.compile))
+
+
+def network_at(ref: str, preset: str, horizon: int) -> torch.nn.Module:
+    """The network as model/mgcn.py defined it at git revision `ref`, to time an earlier pipeline in the same run."""
+    root = Path(__file__).resolve().parents[1]
+    source = subprocess.run(["git", "-C", str(root), "show", f"{ref}:model/mgcn.py"], check=True,
+                            capture_output=True, text=True).stdout
+    path = Path(tempfile.mkdtemp()) / f"mgcn_{ref}.py"
+    path.write_text(source)
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    from model.presets import make_config
+
+    return module.MGCN(make_config(preset, horizon=horizon))
+
+
+class Runner:
+    """One setting's model, optimiser and step, ready to be timed.
+
+    With `ref`, the network of that git revision trained as that revision did: float32, eager,
+    plain MPJPE, the default (per-parameter) Adam and clip.
+    """
+
+    def __init__(self, setting: Setting, horizon: int, ref: str | None = None) -> None:
+        torch.manual_seed(0)
+        self.setting, self.ref = setting, ref
+        if ref is None:
+            self.model = build_model(setting.preset, horizon=horizon).train()
+            optimizer = make_optimizer(self.model, 5e-4)
+        else:
+            self.model = network_at(ref, setting.preset, horizon).train()
+            optimizer = torch.optim.Adam(self.model.parameters(), lr=5e-4)
+        self.step = make_train_step(self.model, optimizer, Recipe(velocity_weight=0.0 if ref else 0.5),
+                                    setting.precision, setting.compile)
+        frames = self.model.config.sequence_frames
+        generator = torch.Generator().manual_seed(1)
+        base = torch.randn(setting.batch, 1, 66, generator=generator) * 300
+        self.windows = base + torch.randn(setting.batch, frames, 66, generator=generator).cumsum(1) * 5
+
+    def run(self, steps: int) -> float:
+        """Seconds per step over `steps` steps."""
+        torch.set_num_threads(self.setting.threads)
+        started = time.perf_counter()
+        for _ in range(steps):
+            self.step(self.windows)
+        return (time.perf_counter() - started) / steps
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--presets", nargs="+", default=["small", "paper"])
+    parser.add_argument("--horizon", type=int, default=10)
+    parser.add_argument("--batches", nargs="+", type=int, default=[64, 128, 256, 512])
+    parser.add_argument("--default-batch", type=int, default=256)
+    parser.add_argument("--threads", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--rounds", type=int, default=5, help="timed blocks per setting (median reported)")
+    parser.add_argument("--block-seconds", type=float, default=2.0, help="about how long one timed block runs")
+    parser.add_argument("--baseline-ref", default=None,
+                        help="also time the network and step of this git revision (fp32, eager, all threads)")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args(argv)
+
+    rows = []
+    for preset in args.presets:
+        runners = [Runner(s, args.horizon) for s in settings_for(preset, args.batches, args.default_batch,
+                                                                  args.threads)]
+        if args.baseline_ref:
+            runners.append(Runner(Setting(preset, "fp32", False, max(args.threads), args.default_batch),
+                                  args.horizon, args.baseline_ref))
+        steps = {}
+        for runner in runners:  # warm-up (compiles), then size a block to about --block-seconds
+            runner.run(3)
+            steps[runner] = max(1, round(args.block_seconds / runner.run(1)))
+        times: dict[Runner, list[float]] = {r: [] for r in runners}
+        for _ in range(args.rounds):
+            for runner in runners:
+                times[runner].append(runner.run(steps[runner]))
+        reference = runners[-1] if args.baseline_ref else next(r for r in runners if r.setting == Setting(
+            preset, "fp32", False, max(args.threads), args.default_batch))
+        base_rate = reference.setting.batch / statistics.median(times[reference])
+        for runner, seconds in times.items():
+            rate = runner.setting.batch / statistics.median(seconds)
+            rows.append({**asdict(runner.setting), "network": runner.ref or "current", "windows_per_s": rate,
+                         "step_ms": 1000 * statistics.median(seconds),
+                         "spread": (max(seconds) - min(seconds)) / statistics.median(seconds),
+                         "vs_reference": rate / base_rate})
+        del runners
+
+    print(f"CPU: {platform.processor() or platform.machine()}, bf16 unit: {bf16_unit() or 'none'}, "
+          f"torch {torch.__version__}, horizon {args.horizon}\n")
+    reference = f"the network and step at {args.baseline_ref}" if args.baseline_ref else "fp32 eager"
+    print(f"| preset | network | precision | compile | threads | batch | windows/s | step ms | vs {reference} |\n"
+          "|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        print(f"| {row['preset']} | {row['network']} | {row['precision']} | {'on' if row['compile'] else 'off'} "
+              f"| {row['threads']} | {row['batch']} | {row['windows_per_s']:.0f} | {row['step_ms']:.1f} | "
+              f"{row['vs_reference']:.2f}x |")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps({"bf16_unit": bf16_unit(), "torch": torch.__version__, "rows": rows},
+                                        indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()

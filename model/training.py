@@ -1,0 +1,158 @@
+"""One optimisation step and the recipe around it: loss, augmentation, numeric precision, compilation.
+
+`mgcn-train` and `bench/train_step.py` build their steps here, so the benchmark times exactly what
+training runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Literal
+
+import torch
+from torch import nn
+
+from model.skeleton import Skeleton
+
+Precision = Literal["fp32", "bf16"]
+PRECISION_CHOICES = ("auto", "fp32", "bf16")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """The training changes compared in docs/training.md; the defaults are the paper's recipe."""
+
+    velocity_weight: float = 0.0  # weight of the MPJPE of frame-to-frame velocities, added to the loss
+    reverse_probability: float = 0.0  # a window played backwards is also a plausible motion
+    mirror_probability: float = 0.0  # left/right swapped, x negated
+    clip: float = 1.0  # gradient norm clip
+
+
+def cpu_flags() -> set[str]:
+    """The CPU's feature flags (Linux /proc/cpuinfo); empty where they cannot be read."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return set()
+    line = next((row for row in text.splitlines() if row.startswith("flags")), "")
+    return set(line.partition(":")[2].split())
+
+
+def bf16_unit(flags: set[str] | None = None) -> str | None:
+    """Which bf16 matrix unit the CPU has: "amx" (AMX-BF16), "avx512_bf16", or None (bf16 would be emulated)."""
+    flags = cpu_flags() if flags is None else flags
+    if "amx_bf16" in flags:
+        return "amx"
+    if "avx512_bf16" in flags:
+        return "avx512_bf16"
+    return None
+
+
+def resolve_precision(choice: str, device: torch.device, flags: set[str] | None = None) -> Precision:
+    """`auto`: bf16 autocast where the hardware runs bf16 matmuls natively (CUDA, or a CPU with a bf16
+    unit), else float32. Measured with bench/train_step.py; the DCT and IDCT stay float32 either way."""
+    if choice not in PRECISION_CHOICES:
+        raise ValueError(f"precision must be one of {PRECISION_CHOICES}, got {choice!r}")
+    if choice != "auto":
+        return choice  # type: ignore[return-value]
+    if device.type == "cuda":
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
+    return "bf16" if bf16_unit(flags) is not None and platform.machine() in ("x86_64", "AMD64") else "fp32"
+
+
+def mpjpe(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean per-joint position error over every frame and joint, in the inputs' units."""
+    return (predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1).mean()
+
+
+def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0) -> torch.Tensor:
+    """The paper's MPJPE over all frames, plus optionally the MPJPE of the frame-to-frame velocities."""
+    predicted = predicted.float()
+    loss = mpjpe(predicted, target)
+    if velocity_weight:
+        loss = loss + velocity_weight * mpjpe(predicted.diff(dim=1), target.diff(dim=1))
+    return loss
+
+
+class Augmenter:
+    """Random time reversal and left/right mirroring of (batch, frames, J*3) windows."""
+
+    def __init__(self, skeleton: Skeleton, recipe: Recipe) -> None:
+        self.recipe = recipe
+        self.mirror = torch.tensor(skeleton.mirrored_used())
+        self.lateral_flip = torch.tensor([-1.0, 1.0, 1.0])  # x is the lateral axis (see Skeleton.hips)
+
+    @property
+    def active(self) -> bool:
+        return bool(self.recipe.reverse_probability or self.recipe.mirror_probability)
+
+    def __call__(self, windows: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        if not self.active:
+            return windows
+        batch = len(windows)
+        joints = windows.unflatten(-1, (-1, 3))
+        reverse = torch.rand(batch, generator=generator) < self.recipe.reverse_probability
+        mirror = torch.rand(batch, generator=generator) < self.recipe.mirror_probability
+        joints = torch.where(reverse.to(windows.device)[:, None, None, None], joints.flip(1), joints)
+        mirrored = joints[:, :, self.mirror.to(windows.device)] * self.lateral_flip.to(windows.device)
+        joints = torch.where(mirror.to(windows.device)[:, None, None, None], mirrored, joints)
+        return joints.flatten(-2)
+
+
+def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: Recipe,
+                    precision: Precision = "fp32", compile: bool = False) -> Callable[[torch.Tensor], torch.Tensor]:
+    """windows (batch, input_frames + horizon, J*3) mm -> the loss after one clipped optimiser step."""
+    observed_frames = model.config.input_frames
+    device_type = next(model.parameters()).device.type
+
+    def loss_of(windows: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16"):
+            predicted = model.forward_sequence(windows[:, :observed_frames])
+        return motion_loss(predicted, windows, recipe.velocity_weight)
+
+    forward = torch.compile(loss_of, dynamic=False) if compile else loss_of
+    parameters = [p for p in model.parameters() if p.requires_grad]
+
+    def step(windows: torch.Tensor) -> torch.Tensor:
+        loss = forward(windows)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(parameters, recipe.clip, foreach=True)
+        optimizer.step()
+        return loss.detach()
+
+    return step
+
+
+class WeightAverage:
+    """An exponential moving average of a model's parameters and batch-norm statistics, for evaluation.
+
+    The decay warms up as min(decay, (1 + n) / (10 + n)) after n updates, so the average forgets the
+    initial weights and, above all, batch norm's initial running variance of 1 (the true one here is
+    about 1e-3: a plain EMA of it would shrink every normalised feature for thousands of steps).
+    """
+
+    def __init__(self, model: nn.Module, decay: float, updates: int = 0) -> None:
+        self.module = copy.deepcopy(model).eval()
+        self.decay, self.updates = decay, updates
+        for parameter in self.module.parameters():
+            parameter.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        decay = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        averaged = [t for t in self.module.state_dict().values() if t.is_floating_point()]
+        live = [t for t in model.state_dict().values() if t.is_floating_point()]
+        torch._foreach_lerp_(averaged, live, 1.0 - decay)
+        for target, source in zip(self.module.buffers(), model.buffers()):
+            if not source.is_floating_point():
+                target.copy_(source)
+
+
+def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Optimizer:
+    """Adam, the paper's optimiser, in its single-kernel form where the device has one."""
+    return torch.optim.Adam(model.parameters(), lr=lr, foreach=True)
