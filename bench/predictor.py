@@ -177,8 +177,9 @@ def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> li
             except FileNotFoundError:
                 continue
             results = evaluate(lambda x: s.run(None, {"poses": x.astype(np.float32)})[0], spec, sequences,
-                               card["horizon"], ("256",))
-            row[f"{label}_val_mm"] = float(np.mean(list(results["256"]["average"]["model"]["full"].values())))
+                               card["horizon"], (spec.validation_protocol,))
+            average = results[spec.validation_protocol]["average"]["model"]["full"]
+            row[f"{label}_val_mm"] = float(np.mean(list(average.values())))
         if "int8_val_mm" in row:
             row["mpjpe_cost_pct"] = 100 * (row["int8_val_mm"] / row["fp32_val_mm"] - 1)
         row["faster"] = row["int8_p50_ms"] < row["fp32_p50_ms"]

@@ -11,9 +11,13 @@ import numpy as np
 
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.evaluation import Predictor, evaluate, zero_velocity
+from model.skeleton import Skeleton
 from model.windows import INPUT_FRAMES, PROTOCOLS
 
-JOINT_SETS = {"full": "32-joint (papers' convention)", "used": "used joints"}
+
+def joint_set_labels(skeleton: Skeleton) -> dict[str, str]:
+    """What "full" and "used" average over, for this skeleton (32 and 22 joints for H3.6M, 38 and 25 for CMU)."""
+    return {"full": f"{skeleton.num_joints}-joint (papers' convention)", "used": f"{skeleton.num_used} used joints"}
 
 
 def load_predictor(path: Path) -> tuple[Predictor, dict]:
@@ -65,18 +69,18 @@ def first_frames(predict: Predictor, frames: int) -> Predictor:
     return lambda observed: predict(observed)[:, :frames]
 
 
-def markdown(results: dict, title: str) -> str:
+def markdown(results: dict, title: str, skeleton: Skeleton) -> str:
     """One table per protocol and joint set: model MPJPE with zero velocity in brackets, mm."""
     lines = []
     for protocol, table in results.items():
-        for joint_set, label in JOINT_SETS.items():
+        for joint_set, label in joint_set_labels(skeleton).items():
             columns = next(e for e in table.values() if not e.get("missing"))["model"][joint_set].keys()
             lines += [f"\n**{title}: `{protocol}` windows, {label}, mm (zero velocity in brackets)**\n",
                       "| action | " + " | ".join(f"{ms} ms" for ms in columns) + " |",
                       "|---|" + "---|" * len(columns)]
             for action, entry in table.items():
                 if entry.get("missing"):
-                    lines.append(f"| {action} | " + " | ".join("missing" for _ in columns) + " |")
+                    lines.append(f"| {action} | " + " | ".join("no file here" for _ in columns) + " |")
                     continue
                 cells = [f"{entry['model'][joint_set][ms]:.1f} ({entry['zero_velocity'][joint_set][ms]:.1f})"
                          for ms in columns]
@@ -86,7 +90,7 @@ def markdown(results: dict, title: str) -> str:
 
 
 def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count: int = 3) -> None:
-    """Side views of observed (grey), predicted (red) and true (blue) skeletons for a few srnn8 windows."""
+    """Side views of observed (grey), predicted (red) and true (blue) skeletons for a few test windows."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -97,10 +101,11 @@ def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count:
     skeleton = spec.skeleton
     used = list(skeleton.used_joints)
     parents = skeleton.used_parents()
-    actions = [a for a in spec.actions if len(protocol_windows(sequences, a, "srnn8", INPUT_FRAMES + horizon))][:count]
+    protocol = spec.test_protocols[0]
+    actions = [a for a in spec.actions if len(protocol_windows(sequences, a, protocol, INPUT_FRAMES + horizon))][:count]
     fig, axes = plt.subplots(len(actions), 1, figsize=(12, 2.6 * len(actions)), squeeze=False)
     for ax, action in zip(axes[:, 0], actions):
-        window = protocol_windows(sequences, action, "srnn8", INPUT_FRAMES + horizon)[0][:, used]
+        window = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon)[0][:, used]
         predicted = predict(window[None, :INPUT_FRAMES].reshape(1, INPUT_FRAMES, -1))[0].reshape(horizon, -1, 3)
         shown = list(range(0, INPUT_FRAMES, 3)) + list(range(INPUT_FRAMES, INPUT_FRAMES + horizon, max(1, horizon // 5)))
         for k, frame in enumerate(shown):
@@ -121,7 +126,8 @@ def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="mgcn-eval",
-        description="MPJPE (mm) per action at 80..1000 ms under the srnn8 / 256 / all test windows, for a "
+        description="MPJPE (mm) per action at 80..1000 ms under the srnn8 / 256 (Human3.6M), cmu (official CMU) "
+                    "or all test windows, for a "
                     "checkpoint or ONNX model on a subject or test folder; without a model, zero velocity only.")
     parser.add_argument("model", nargs="?", type=Path, help="checkpoint .pt or exported .onnx")
     parser.add_argument("--peer", type=Path, metavar="ONNX",
@@ -134,7 +140,8 @@ def main(argv: list[str] | None = None) -> None:
                                          "default: the dataset's validation split")
     parser.add_argument("--horizon", type=int, choices=[10, 25],
                         help="frames to score: for zero velocity, or a 25-frame model's first 10")
-    parser.add_argument("--protocols", nargs="+", choices=PROTOCOLS, default=["srnn8", "256"])
+    parser.add_argument("--protocols", nargs="+", choices=PROTOCOLS,
+                        help="default: the dataset's (h36m: srnn8 256; cmu: cmu, the official CMU rule)")
     parser.add_argument("--data-root", type=Path, default=None)
     parser.add_argument("--json", type=Path, help="write the full results here")
     parser.add_argument("--figure", type=Path, help="write a PNG of a few predicted windows here")
@@ -166,8 +173,8 @@ def main(argv: list[str] | None = None) -> None:
     if not sequences:
         sys.exit(f"no {dataset} files found in {args.folder or 'the validation split'} under {root}")
     results = evaluate(predict or (lambda observed: zero_velocity(observed, horizon)), spec, sequences, horizon,
-                       tuple(args.protocols), about.get("observed_frames", INPUT_FRAMES))
-    print(markdown(results, f"{about['model']} on {dataset} {args.folder or 'val'}, horizon {horizon}"))
+                       tuple(args.protocols or spec.test_protocols), about.get("observed_frames", INPUT_FRAMES))
+    print(markdown(results, f"{about['model']} on {dataset} {args.folder or 'val'}, horizon {horizon}", spec.skeleton))
     if args.json:
         args.json.write_text(json.dumps({"about": about, "folder": args.folder, "results": results}, indent=1))
     if args.figure and predict is not None:

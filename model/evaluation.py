@@ -19,18 +19,18 @@ def zero_velocity(observed: np.ndarray, horizon: int) -> np.ndarray:
 
 
 def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], horizon: int,
-             protocols: tuple[str, ...] = ("srnn8", "256"), observed_frames: int = INPUT_FRAMES) -> dict:
+             protocols: tuple[str, ...] | None = None, observed_frames: int = INPUT_FRAMES) -> dict:
     """{protocol: {action: {"model"|"zero_velocity": {"full"|"used": {ms: mm}}, "windows": n}}}.
 
     Actions whose files are missing get {"missing": True}; an "average" entry averages the others.
     A predictor that observes more than 10 frames gets windows that start earlier by the difference,
-    so every predictor is scored on the same future frames.
+    so every predictor is scored on the same future frames. Protocols default to the dataset's test ones.
     """
     skeleton = spec.skeleton
     used = list(skeleton.used_joints)
     frames_at = horizon_frames(horizon)
     results: dict = {}
-    for protocol in protocols:
+    for protocol in protocols or spec.test_protocols:
         table: dict = {}
         for action in spec.actions:
             windows = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon,

@@ -134,8 +134,11 @@ def validation_sequences(spec: DatasetSpec, root: Path | None) -> list[Sequence]
 
 
 def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
-    """srnn8 and 256 averages on the validation split, model and zero velocity, 32-joint and used joints."""
-    results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon)
+    """Averages on the validation split under the dataset's test protocols and its selection protocol,
+    model and zero velocity, full tree and used joints."""
+    protocols = tuple(dict.fromkeys((*spec.test_protocols, spec.validation_protocol)))
+    results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon,
+                       protocols)
     folder = ",".join(spec.splits["val"]) + (" (held-out files)" if "val" in spec.holdout_from.values() else "")
     return {"folder": folder, **{p: t["average"] for p, t in results.items()},
             "per_action": {p: {a: e["model"]["full"] for a, e in t.items() if "model" in e and a != "average"}

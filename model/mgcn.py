@@ -138,9 +138,10 @@ class SingleScaleTransform(nn.Module):
     def __init__(self, skeleton: Skeleton, config: MGCNConfig) -> None:
         super().__init__()
         joints = 3 * skeleton.num_used
+        components = {"s2": skeleton.components_s2, "s3": skeleton.components_s3}
         down: dict[str, Groups] = {
-            "s2": [(_coordinate_nodes(m), _coordinate_nodes((c,))) for c, m in enumerate(skeleton.components_s2)],
-            "s3": [(_coordinate_nodes(m), _coordinate_nodes((c,))) for c, m in enumerate(skeleton.components_s3)],
+            scale: [(_coordinate_nodes(members), _coordinate_nodes((c,))) for c, members in enumerate(maps)]
+            for scale, maps in components.items()
         }
 
         def component_map(source_nodes: int, target_nodes: int, groups: Groups) -> nn.Module:

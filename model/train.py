@@ -122,9 +122,9 @@ def schedule_factor(kind: str, step: int, steps_per_epoch: int, args: argparse.N
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, epochs_done / args.epochs)))
 
 
-def validation_score(results: dict) -> float:
-    """The selection metric: 256-window average over actions and horizons, used joints, mm."""
-    average = results["256"]["average"]["model"]["used"]
+def validation_score(results: dict, protocol: str) -> float:
+    """The selection metric: the validation protocol's average over actions and horizons, used joints, mm."""
+    average = results[protocol]["average"]["model"]["used"]
     return float(np.mean(list(average.values())))
 
 
@@ -162,7 +162,7 @@ def train(args: argparse.Namespace) -> Path:
     model = MGCN(config).to(device)
     recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
                     mirror_probability=args.mirror, clip=args.clip)
-    augment = Augmenter(spec.skeleton, recipe)
+    augment = Augmenter(spec.skeleton, recipe, device)
     precision = resolve_precision(args.precision, device)
     optimizer = make_optimizer(model, args.lr)
     batch_size = min(args.batch_size, len(starts))
@@ -184,8 +184,9 @@ def train(args: argparse.Namespace) -> Path:
         torch.set_rng_state(state["rng"])
         if "generator" in state:
             generator.set_state(state["generator"])
-        if args.resume_lr is not None:
-            lr_scale = args.resume_lr / optimizer.param_groups[0]["lr"]
+        lr_scale = state.get("lr_scale", 1.0)
+        if args.resume_lr is not None:  # rescales the rest of the schedule; kept for later resumes
+            lr_scale *= args.resume_lr / optimizer.param_groups[0]["lr"]
             for group in optimizer.param_groups:
                 group["lr"] = args.resume_lr
     step = make_train_step(model, optimizer, recipe, precision, args.compile)
@@ -213,15 +214,16 @@ def train(args: argparse.Namespace) -> Path:
                 if time.monotonic() - started > budget_s:
                     stopped_early = True
                     break
-        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, ("256",))
-        score = validation_score(results)
+        validation = (spec.validation_protocol,)
+        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation)
+        score = validation_score(results, spec.validation_protocol)
         seconds = elapsed_before + time.monotonic() - started
         record = {"epoch": epoch, "train_loss_mm": total / max(count, 1), "val_mpjpe_mm": score,
-                  "val_by_ms": results["256"]["average"]["model"]["full"], "lr": optimizer.param_groups[0]["lr"],
+                  "val_by_ms": results[spec.validation_protocol]["average"]["model"]["full"], "lr": optimizer.param_groups[0]["lr"],
                   "seconds": round(seconds, 1), "complete": not stopped_early}
         if average is not None:  # what the average gains over the live weights, measured every epoch
-            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, ("256",))
-            record["val_live_mpjpe_mm"] = validation_score(live)
+            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation)
+            record["val_live_mpjpe_mm"] = validation_score(live, spec.validation_protocol)
         with log_path.open("a") as log:
             log.write(json.dumps(record) + "\n")
         print(json.dumps(record))
@@ -236,7 +238,7 @@ def train(args: argparse.Namespace) -> Path:
         resumable = {
             **weights, "training_model": model.state_dict() if average is not None else None,
             "averaged_steps": average.updates if average is not None else 0,
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
             "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
         }
         if score < best_score:

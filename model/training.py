@@ -80,10 +80,10 @@ def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: 
 class Augmenter:
     """Random time reversal and left/right mirroring of (batch, frames, J*3) windows."""
 
-    def __init__(self, skeleton: Skeleton, recipe: Recipe) -> None:
+    def __init__(self, skeleton: Skeleton, recipe: Recipe, device: torch.device | str = "cpu") -> None:
         self.recipe = recipe
-        self.mirror = torch.tensor(skeleton.mirrored_used())
-        self.lateral_flip = torch.tensor([-1.0, 1.0, 1.0])  # x is the lateral axis (see Skeleton.hips)
+        self.mirror = torch.tensor(skeleton.mirrored_used(), device=device)
+        self.lateral_flip = torch.tensor([-1.0, 1.0, 1.0], device=device)  # x is lateral (see Skeleton.hips)
 
     @property
     def active(self) -> bool:
@@ -94,11 +94,11 @@ class Augmenter:
             return windows
         batch = len(windows)
         joints = windows.unflatten(-1, (-1, 3))
-        reverse = torch.rand(batch, generator=generator) < self.recipe.reverse_probability
-        mirror = torch.rand(batch, generator=generator) < self.recipe.mirror_probability
-        joints = torch.where(reverse.to(windows.device)[:, None, None, None], joints.flip(1), joints)
-        mirrored = joints[:, :, self.mirror.to(windows.device)] * self.lateral_flip.to(windows.device)
-        joints = torch.where(mirror.to(windows.device)[:, None, None, None], mirrored, joints)
+        reverse = (torch.rand(batch, generator=generator) < self.recipe.reverse_probability).to(windows.device)
+        mirror = (torch.rand(batch, generator=generator) < self.recipe.mirror_probability).to(windows.device)
+        joints = torch.where(reverse[:, None, None, None], joints.flip(1), joints)
+        mirrored = joints[:, :, self.mirror] * self.lateral_flip
+        joints = torch.where(mirror[:, None, None, None], mirrored, joints)
         return joints.flatten(-2)
 
 

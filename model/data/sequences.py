@@ -37,6 +37,8 @@ class DatasetSpec:
     # validation, so that model selection never looks at the test files.
     holdout_from: dict[str, str]
     subactions: tuple[int, ...] | None  # expected file numbers per action; None: whatever is there
+    test_protocols: tuple[str, ...]  # the literature's windows for this dataset (model/windows.py)
+    validation_protocol: str  # what model selection scores on the validation split
 
 
 DATASETS: dict[str, DatasetSpec] = {
@@ -45,12 +47,17 @@ DATASETS: dict[str, DatasetSpec] = {
         splits={"train": ("S1", "S6", "S7", "S8", "S9"), "val": ("S11",), "test": ("S5",)},
         holdout_from={},
         subactions=(1, 2),
+        test_protocols=("srnn8", "256"),
+        validation_protocol="256",
     ),
     "cmu": DatasetSpec(
         name="cmu", directory="cmu_mocap", skeleton=CMU, actions=CMU_ACTIONS,
         splits={"train": ("train",), "val": ("train",), "test": ("test",)},
         holdout_from={"train": "val"},
         subactions=None,
+        test_protocols=("cmu",),
+        # every window of the held-out files: the official rule's 8 per file would be too few to select on
+        validation_protocol="all",
     ),
 }
 

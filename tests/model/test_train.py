@@ -49,3 +49,14 @@ def test_train_resume_and_evaluate_on_synthetic_files(synthetic_root, tmp_path, 
 def test_one_epoch_on_one_real_action_within_two_minutes(data_root, tmp_path):
     log = run_and_resume(None, tmp_path / "run")
     assert len(log) == 2 and all(r["val_mpjpe_mm"] > 0 for r in log)
+
+
+def test_resume_lr_rescales_the_rest_of_the_schedule_across_later_resumes(synthetic_root, tmp_path):
+    out = tmp_path / "run"
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "64", "--stride", "10", "--threads", "1", "--data-root", str(synthetic_root), "--out", str(out)]
+    mgcn_train(common + ["--epochs", "1"])
+    mgcn_train(common + ["--epochs", "2", "--resume", "--resume-lr", "1e-4"])
+    mgcn_train(common + ["--epochs", "3", "--resume"])  # a later resume keeps the rescaled schedule
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["lr"] for r in log] == pytest.approx([5e-4, 1e-4 * 0.96, 1e-4 * 0.96])

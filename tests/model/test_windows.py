@@ -5,7 +5,7 @@ import pytest
 
 from model.data import Sequence
 from model.evaluate import main as mgcn_eval
-from model.windows import srnn_starts, protocol_windows, training_windows
+from model.windows import cmu_starts, protocol_windows, srnn_starts, training_windows
 from tests.conftest import REFERENCE, require_data
 
 
@@ -43,6 +43,28 @@ def test_protocol_windows_are_reproducible_and_alternate(protocol, count):
         assert window[0, 0, 0] == 1000 * subaction + start
         assert window[-1, 0, 0] == 1000 * subaction + start + 34
     np.testing.assert_array_equal(windows, protocol_windows(sequences, "eating", protocol, 35))
+
+
+def test_cmu_starts_follow_the_official_rule():
+    # idx = RandomState(1234567890).randint(0, n - 75), 8 draws per file; observed frames start at idx + 40
+    assert cmu_starts(180) == [i + 40 for i in (2, 102, 47, 12, 51, 33, 43, 60)]
+    assert cmu_starts(82) == [i + 40 for i in (2, 6, 4, 3, 1, 3, 1, 4)]  # CMU running: its 82-frame test file
+    assert cmu_starts(75) == []
+
+
+def test_cmu_windows_are_the_same_for_both_horizons_and_every_file():
+    sequences = [ramp_sequence("running", 1, 82), ramp_sequence("soccer", 1, 180), ramp_sequence("soccer", 2, 82)]
+    running = protocol_windows(sequences, "running", "cmu", 20)
+    assert running.shape == (8, 20, 32, 3)
+    np.testing.assert_array_equal(running[:, 0, 0, 0], [1000 + s for s in cmu_starts(82)])
+    long = protocol_windows(sequences, "running", "cmu", 35)
+    np.testing.assert_array_equal(long[:, :20], running)  # 10- and 25-frame models see the same windows
+    assert long[:, -1, 0, 0].max() <= 1000 + 81  # inside the file
+    soccer = protocol_windows(sequences, "soccer", "cmu", 35)
+    expected = [1000 + s for s in cmu_starts(180)] + [2000 + s for s in cmu_starts(82)]  # a fresh draw per file
+    np.testing.assert_array_equal(soccer[:, 0, 0, 0], expected)
+    led = protocol_windows(sequences, "soccer", "cmu", 35, lead=40)  # a 50-frame peer: the same future frames
+    np.testing.assert_array_equal(led[:, 40:], soccer)
 
 
 def test_all_protocol_and_missing_actions():
@@ -93,3 +115,17 @@ def test_mgcn_eval_scores_the_peer_on_the_same_future_frames_as_its_published_ta
         for action, expected in published.items():
             for ms, value in expected["simlpe32"].items():
                 assert abs(results[protocol][action]["model"]["full"][ms] - value) < 0.05, (protocol, action, ms)
+
+
+def test_mgcn_eval_scores_every_cmu_test_file_by_the_official_rule(tmp_path, capsys):
+    require_data("cmu_mocap", "test")
+    out = tmp_path / "zero_velocity.json"
+    mgcn_eval(["--dataset", "cmu", "--folder", "test", "--horizon", "25", "--json", str(out)])
+    results = json.loads(out.read_text())["results"]
+    assert list(results) == ["cmu"]  # the dataset's own protocol by default
+    assert results["cmu"]["running"]["windows"] == 8  # the 82-frame running file is kept
+    assert all(results["cmu"][a]["windows"] == 8 for a in ("basketball", "jumping", "soccer", "walking", "washwindow"))
+    assert results["cmu"]["basketball_signal"] == {"missing": True}
+    printed = capsys.readouterr().out
+    assert "38-joint" in printed and "25 used joints" in printed and "32-joint" not in printed
+    assert "| directing_traffic | no file here |" in printed
