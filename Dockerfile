@@ -32,6 +32,7 @@ ENV MGCN_HOST=0.0.0.0 \
 USER 10001
 EXPOSE 8000
 STOPSIGNAL SIGTERM
+# the probe reads MGCN_PORT through the service's settings, so it follows a changed port
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
-  CMD ["/opt/mgcn/bin/python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/healthz', timeout=2).status != 200)"]
+  CMD ["/opt/mgcn/bin/python", "-m", "service.healthcheck"]
 ENTRYPOINT ["/opt/mgcn/bin/mgcn-serve"]

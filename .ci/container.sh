@@ -51,7 +51,8 @@ tar -C "$work/rootfs" -c . | podman import - debian:bookworm-slim >/dev/null
 rm -rf "$work/rootfs"
 
 started=$(date +%s)
-buildah bud --isolation chroot --network host -t mgcn-service:ci -f Dockerfile . >"$work/build.log" 2>&1 \
+# docker format: OCI images drop HEALTHCHECK
+buildah bud --format docker --isolation chroot --network host -t mgcn-service:ci -f Dockerfile . >"$work/build.log" 2>&1 \
   || { tail -50 "$work/build.log"; exit 1; }
 echo "image built in $(( $(date +%s) - started )) s; size: $(podman image inspect mgcn-service:ci --format '{{.Size}}' | awk '{printf "%.0f MB", $1/1e6}')"
 
@@ -89,6 +90,8 @@ async def main():
     print("container: websocket stream ok")
 asyncio.run(main())
 PY
+podman healthcheck run "$name" || { echo "HEALTHCHECK fails on port $port"; exit 1; }
+echo "container: HEALTHCHECK passes on port $port (MGCN_PORT)"
 user=$(podman exec "$name" id -u)
 [ "$user" != "0" ] || { echo "container runs as root"; exit 1; }
 echo "container: runs as uid $user"

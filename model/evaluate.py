@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.cli import require_training_extras
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.evaluation import Predictor, evaluate, zero_velocity
 from model.skeleton import Skeleton
@@ -34,6 +35,7 @@ def load_predictor(path: Path) -> tuple[Predictor, dict]:
                                    for i in range(0, len(observed), 256)])
         return predict, {"horizon": card["horizon"], "dataset": card["dataset"], "model": card["name"]}
 
+    require_training_extras(f"mgcn-eval on a checkpoint ({path.name}; an exported .onnx needs no torch)")
     import torch
 
     from model.checkpoint import load_checkpoint, torch_predictor

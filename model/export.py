@@ -17,13 +17,13 @@ from torch import nn
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
+from model.metrics import FPS
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.mgcn import MGCN, GraphConvLayer
 from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES
 
 OPSET = 17
-FPS = 25
 PARITY_LIMIT_MM = 0.01
 
 

@@ -6,11 +6,13 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from model.windows import INPUT_FRAMES
+
 
 @dataclass(frozen=True)
 class MGCNConfig:
     skeleton: str = "h36m"
-    input_frames: int = 10
+    input_frames: int = INPUT_FRAMES
     horizon: int = 10  # predicted frames at 25 fps: 10 (400 ms) or 25 (1 s)
     feature_dim: int = 256
     gcn_blocks: int = 6  # residual blocks of two graph convolutions, per scale and SIM stack

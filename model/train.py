@@ -133,7 +133,6 @@ def train(args: argparse.Namespace) -> Path:
     torch.manual_seed(args.seed)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     spec = get_dataset(args.dataset)
-    args.out.mkdir(parents=True, exist_ok=True)
     last_path, best_path, log_path = args.out / "last.pt", args.out / "best.pt", args.out / "log.jsonl"
 
     if args.resume and last_path.exists():
@@ -151,6 +150,7 @@ def train(args: argparse.Namespace) -> Path:
     root = args.data_root or default_data_root()
     train_sequences = load_split(spec, "train", root, args.actions)
     val_sequences = load_split(spec, "val", root)
+    args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
     used = list(spec.skeleton.used_joints)
     frames, offsets = _stack_used(train_sequences, used)
     frames = frames.to(device)

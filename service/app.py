@@ -1,4 +1,4 @@
-"""create_app(settings): wiring and lifespan only."""
+"""create_app(settings, registry): wiring and lifespan only."""
 
 from __future__ import annotations
 
@@ -14,8 +14,11 @@ from fastapi.staticfiles import StaticFiles
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service import logs
-from service.api import http, ws
+from service.api import http, ops, ws
+from service.api.docs import ASSETS, install_docs
 from service.api.errors import ErrorCode, ServiceError, error_response, install_error_handlers
+from service.api.security import ApiKeyMiddleware
+from service.api.stream.connection import CLOSE_GOING_AWAY
 from service.engine import Engine
 from service.metrics import METRICS
 from service.registry import ModelLoadError, ModelRegistry
@@ -23,6 +26,7 @@ from service.settings import Settings
 
 log = logging.getLogger("service")
 WEB_DIR = Path(__file__).parent / "web"
+MOUNTS = ("/web", ASSETS)  # static folders, labelled by prefix in the request metrics
 
 
 class BodyLimitMiddleware:
@@ -82,8 +86,7 @@ class AccessLogMiddleware:
         try:
             await self.app(scope, receive, send_with_id)
         finally:
-            route = scope.get("route")
-            path = getattr(route, "path", "unmatched")
+            path = _route_label(scope)
             METRICS.requests.labels(route=path, status=str(status)).inc()
             METRICS.request_seconds.labels(route=path).observe(time.perf_counter() - started)
             log.info("request", extra={"method": scope.get("method"), "path": scope.get("path"), "status": status,
@@ -91,39 +94,50 @@ class AccessLogMiddleware:
             logs.request_id.reset(token)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def _route_label(scope: Scope) -> str:
+    """The route's template (never the raw path: ids would explode the label set); mounts by their prefix."""
+    route = scope.get("route")
+    if route is not None:
+        return route.path
+    for mount in MOUNTS:
+        if scope["path"].startswith(mount + "/"):
+            return mount + "/{path}"
+    return "unmatched"
+
+
+def create_app(settings: Settings | None = None, registry: ModelRegistry | None = None) -> FastAPI:
+    """The app over `registry` (loaded and warmed up once by the caller), or over the models it loads itself."""
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         app.state.engine = None
         try:
-            registry = ModelRegistry.load(settings)
+            models = registry or ModelRegistry.load(settings)
         except ModelLoadError as error:
-            app.state.load_error = str(error)
             log.error("cannot serve: %s", error)
             raise RuntimeError(f"cannot serve: {error}") from None
-        engine = Engine(settings, registry)
+        engine = Engine(settings, models)
         engine.start()
         app.state.engine = engine
-        log.info("ready", extra={"models": sorted(registry.models)})
         try:
             yield
         finally:
-            await close_streams(app, ws.CLOSE_GOING_AWAY)
+            await close_streams(app, CLOSE_GOING_AWAY)
             app.state.engine = None
             await engine.stop()
 
-    app = FastAPI(title="MGCN motion prediction", version="1", lifespan=lifespan,
+    app = FastAPI(title="MGCN motion prediction", version="1", lifespan=lifespan, openapi_url=None, docs_url=None,
+                  redoc_url=None,
                   description="Predicts the next 400 ms or 1 s of human motion from the latest 10 poses (25 fps).")
     app.state.settings = settings
     app.state.streams = set()
-    app.state.load_error = None
     install_error_handlers(app)
-    app.include_router(http.health)
-    app.include_router(http.metrics)
+    app.include_router(ops.health)
+    app.include_router(ops.metrics)
     app.include_router(http.api)
     app.include_router(ws.router)
+    install_docs(app)
     if WEB_DIR.is_dir():  # the demo page at / and its files under /web (a mount at / would shadow 405s)
         app.mount("/web", StaticFiles(directory=WEB_DIR), name="web")
 
@@ -131,7 +145,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         def demo_page() -> FileResponse:
             return FileResponse(WEB_DIR / "index.html")
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
-    app.add_middleware(AccessLogMiddleware)
+    app.add_middleware(ApiKeyMiddleware, settings=settings)  # before the body is read
+    app.add_middleware(AccessLogMiddleware)  # outermost: refusals are logged and counted too
     return app
 
 

@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
+from service.errors import InferenceFailed, Overloaded
 from service.metrics import METRICS
 from service.registry import LoadedModel
 
-
-class Overloaded(RuntimeError):
-    """The model's queue is full: the caller should retry later rather than wait without bound."""
-
+log = logging.getLogger(__name__)
 
 @dataclass
 class _Pending:
@@ -60,15 +59,11 @@ class MicroBatcher:
         self._executor.shutdown(wait=True)
         self._worker = None
 
-    @property
-    def queued(self) -> int:
-        return self._queue.qsize()
-
     async def predict(self, windows: np.ndarray) -> np.ndarray:
         """(n, input_frames, joints*3) float32 mm -> (n, horizon, joints*3): queued window by window."""
         if self._queue.qsize() + len(windows) > self.max_queue:
             METRICS.shed.labels(model=self.model.card.name).inc()
-            raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued")
+            raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued; retry shortly")
         loop = asyncio.get_running_loop()
         now = time.perf_counter()
         futures = []
@@ -115,16 +110,13 @@ class MicroBatcher:
             windows = np.stack([p.window for p in batch])
             future = await loop.run_in_executor(self._executor, self.model.predict, windows)
         except Exception as error:  # an inference failure answers every caller of this batch, never the loop
+            log.warning("inference failed", extra={"model": name, "error": f"{type(error).__name__}: {error}"})
             for pending in batch:
                 if not pending.future.done():
-                    pending.future.set_exception(InferenceFailed(str(error)))
+                    pending.future.set_exception(InferenceFailed("the model failed on this input"))
             return
         METRICS.inference_seconds.labels(model=name).observe(time.perf_counter() - started)
         METRICS.batch_size.labels(model=name).observe(len(batch))
         for pending, result in zip(batch, future):
             if not pending.future.done():  # a caller that went away has cancelled its future
                 pending.future.set_result(result)
-
-
-class InferenceFailed(RuntimeError):
-    """onnxruntime raised while running a batch."""

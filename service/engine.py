@@ -1,12 +1,12 @@
-"""The path of a prediction, shared by HTTP and websocket: validate, to model frame, batch, back."""
+"""The one path of a prediction for HTTP and websocket alike: client poses in, client frames out."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from service.api.errors import ErrorCode, ServiceError
-from service.batcher import InferenceFailed, MicroBatcher, Overloaded
-from service.frames import PoseError, PoseFormat, from_model_frame, to_model_frame
+from service.batcher import MicroBatcher
+from service.errors import InvalidPoses
+from service.frames import PoseFormat, from_model_frame, to_model_frame
 from service.metrics import METRICS
 from service.registry import LoadedModel, ModelRegistry
 from service.sessions import SessionStore
@@ -14,6 +14,8 @@ from service.settings import Settings
 
 
 class Engine:
+    """Models, their micro-batchers and the session store; every method raises domain errors only."""
+
     def __init__(self, settings: Settings, registry: ModelRegistry) -> None:
         self.settings = settings
         self.registry = registry
@@ -33,49 +35,35 @@ class Engine:
             await batcher.stop()
 
     def resolve(self, name: str | None, horizon: int | None, fmt: PoseFormat) -> tuple[LoadedModel, int]:
-        try:
-            model = self.registry.resolve(name, horizon)
-        except KeyError:
-            raise ServiceError(ErrorCode.unknown_model, f"no model named {name!r}",
-                               {"models": sorted(self.registry.models)}) from None
-        except ValueError as error:
-            raise ServiceError(ErrorCode.unsupported_horizon, str(error),
-                               {"horizons": self.registry.horizons()}) from None
-        try:
-            fmt.check(model.card)
-        except PoseError as error:
-            raise ServiceError(ErrorCode.invalid_poses, str(error)) from None
+        """The model for a request and the horizon it will answer; the pose format must fit the model."""
+        model = self.registry.resolve(name, horizon)
+        fmt.check(model.card)
         return model, horizon or model.card.horizon
 
     @staticmethod
-    def to_model_frame(poses, fmt: PoseFormat, model: LoadedModel) -> tuple[np.ndarray, np.ndarray | None]:
-        """Client poses (nested lists or an array) -> model-frame rows; bad input raises, changing nothing."""
+    def poses_in(poses, fmt: PoseFormat, model: LoadedModel) -> tuple[np.ndarray, np.ndarray | None]:
+        """Client poses (nested lists or an array) -> model-frame rows and world motion; bad input changes nothing."""
         try:
             array = np.asarray(poses, dtype=np.float64)
         except (ValueError, TypeError):
-            raise ServiceError(ErrorCode.invalid_poses, "poses must be a [frames][joints][3] array of numbers") from None
-        try:
-            return to_model_frame(array, fmt, model.card)
-        except PoseError as error:
-            raise ServiceError(ErrorCode.invalid_poses, str(error)) from None
+            raise InvalidPoses("poses must be a [frames][joints][3] array of numbers") from None
+        return to_model_frame(array, fmt, model.card)
 
-    async def predict(self, model: LoadedModel, windows: np.ndarray, horizon: int) -> np.ndarray:
-        """(n, input_frames, joints*3) -> (n, horizon, joints*3), model frame, through the micro-batcher."""
-        try:
-            future = await self.batchers[model.card.name].predict(windows)
-        except Overloaded as error:
-            raise ServiceError(ErrorCode.overloaded, f"{error}; retry shortly") from None
-        except InferenceFailed:
-            raise ServiceError(ErrorCode.inference_failed, "the model failed on this input") from None
+    async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
+                       motions: list[np.ndarray | None]) -> list[np.ndarray]:
+        """(n, input_frames, joints*3) model-frame windows -> n predictions in the client's format."""
+        future = await self.batchers[model.card.name].predict(windows)
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
-        return future[:, :horizon]
+        return [from_model_frame(f[:horizon], fmt, model.card, m) for f, m in zip(future, motions)]
 
-    @staticmethod
-    def from_model_frame(future: np.ndarray, fmt: PoseFormat, model: LoadedModel,
-                         motion: np.ndarray | None) -> np.ndarray:
-        return from_model_frame(future, fmt, model.card, motion)
-
-    def check_window(self, rows: np.ndarray, model: LoadedModel) -> None:
-        frames = model.card.input_frames
-        if len(rows) != frames:
-            raise ServiceError(ErrorCode.invalid_poses, f"a window is exactly {frames} poses, got {len(rows)}")
+    async def predict_poses(self, model: LoadedModel, horizon: int, fmt: PoseFormat,
+                            windows_poses: list) -> list[np.ndarray]:
+        """Whole windows of client poses -> their predictions in the client's format (one model call)."""
+        rows, motions = [], []
+        for poses in windows_poses:
+            window, motion = self.poses_in(poses, fmt, model)
+            if len(window) != model.card.input_frames:
+                raise InvalidPoses(f"a window is exactly {model.card.input_frames} poses, got {len(window)}")
+            rows.append(window)
+            motions.append(motion)
+        return await self.forecast(model, horizon, fmt, np.stack(rows), motions)

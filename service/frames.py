@@ -7,6 +7,7 @@ from typing import Literal
 
 import numpy as np
 
+from service.errors import InvalidPoses
 from service.registry import ModelCard
 
 Units = Literal["mm", "m"]
@@ -18,10 +19,6 @@ MAX_MODEL_FRAME_MM = 1.0e4  # a root-relative joint 10 m away is not a human pos
 MAX_WORLD_MM = 1.0e7
 
 
-class PoseError(ValueError):
-    """Poses that cannot be brought to the model's frame; the message says why."""
-
-
 @dataclass(frozen=True)
 class PoseFormat:
     units: Units = "mm"
@@ -30,9 +27,9 @@ class PoseFormat:
 
     def check(self, card: ModelCard) -> None:
         if self.layout != "model" and FULL_LAYOUTS[self.layout] != card.skeleton:
-            raise PoseError(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton)")
+            raise InvalidPoses(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton)")
         if self.frame == "world" and self.layout == "model":
-            raise PoseError("frame 'world' needs the full-tree layout (root and hips present), e.g. h36m32")
+            raise InvalidPoses("frame 'world' needs the full-tree layout (root and hips present), e.g. h36m32")
 
     def joints_in(self, card: ModelCard) -> int:
         return card.joints if self.layout == "model" else card.full_tree_joints
@@ -47,9 +44,9 @@ def _rot_y(heading: np.ndarray) -> np.ndarray:
 
 def _check_values(poses: np.ndarray, limit_mm: float) -> None:
     if not np.isfinite(poses).all():
-        raise PoseError("poses contain NaN or infinite values")
+        raise InvalidPoses("poses contain NaN or infinite values")
     if np.abs(poses).max(initial=0.0) > limit_mm:
-        raise PoseError(f"poses contain coordinates beyond {limit_mm:g} mm")
+        raise InvalidPoses(f"poses contain coordinates beyond {limit_mm:g} mm")
 
 
 def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple[np.ndarray, np.ndarray | None]:
@@ -60,13 +57,13 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     """
     expected = fmt.joints_in(card)
     if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
-        raise PoseError(f"expected poses of shape [frames][{expected}][3] for layout {fmt.layout}, "
+        raise InvalidPoses(f"expected poses of shape [frames][{expected}][3] for layout {fmt.layout}, "
                         f"got {list(poses.shape)}")
     mm = poses.astype(np.float64) * MM_PER[fmt.units]
     _check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
     motion = None
     if fmt.frame == "world":
-        root_joint, (hip_a, hip_b) = 0, card.raw["skeleton"]["hips"]
+        root_joint, (hip_a, hip_b) = 0, card.hips
         root = mm[:, root_joint]
         hips = mm[:, hip_b] - mm[:, hip_a]
         heading = np.arctan2(-hips[:, 2], hips[:, 0])
@@ -95,7 +92,7 @@ def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
         poses = full
     if fmt.frame == "world":
         if motion is None or len(motion) < 1:
-            raise PoseError("world frame needs the observed root motion")
+            raise InvalidPoses("world frame needs the observed root motion")
         last = motion[-1]
         velocity = motion[-1] - motion[-2] if len(motion) > 1 else np.zeros(4)
         velocity[3] = (velocity[3] + np.pi) % (2 * np.pi) - np.pi

@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import onnxruntime
 
+from service.errors import UnknownModel, UnsupportedHorizon
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
 
 CARD_FORMAT = "mgcn-onnx/1"
+WINDOW_POSES = 10  # the API's window (schemas.Window); a model observing another count cannot be served
 
 
 class ModelLoadError(RuntimeError):
@@ -31,11 +33,14 @@ class ModelCard:
     full_tree_joints: int
     twins: dict[int, int]
     constant_joints_mm: dict[int, tuple[float, float, float]]  # root-relative, fixed in the model frame
+    hips: tuple[int, int]  # (left, right) full-tree joints whose direction gives the heading
     input_frames: int
     horizon: int
     fps: int
     units: str
-    raw: dict  # the whole card, for /v1/models
+    dataset: str
+    preset: str
+    validation: dict | None  # accuracy on the validation split, as export measured it
 
     @property
     def joints(self) -> int:
@@ -55,13 +60,18 @@ class ModelCard:
                 full_tree_joints=int(skeleton["full_tree_joints"]),
                 twins={int(k): int(v) for k, v in skeleton["twins"].items()},
                 constant_joints_mm={int(k): tuple(v) for k, v in skeleton["constant_joints_mm"].items()},
+                hips=(int(skeleton["hips"][0]), int(skeleton["hips"][1])),
                 input_frames=int(card["input_frames"]), horizon=int(card["horizon"]), fps=int(card["fps"]),
-                units=str(card["units"]), raw=card,
+                units=str(card["units"]), dataset=str(card["dataset"]), preset=str(card["preset"]),
+                validation=card.get("validation"),
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None
         if result.units != "mm" or len(result.parents) != result.joints or len(result.used_joints) != result.joints:
             raise ModelLoadError(f"{source}: inconsistent model card (units, joints or parents)")
+        if result.input_frames != WINDOW_POSES:
+            raise ModelLoadError(f"{source}: the model observes {result.input_frames} poses; the API sends "
+                                 f"windows of {WINDOW_POSES}")
         return result
 
 
@@ -132,20 +142,22 @@ class ModelRegistry:
         return cls(models)
 
     def resolve(self, name: str | None, horizon: int | None) -> LoadedModel:
-        """The named model, or the default one for the horizon; raises KeyError/ValueError with the reason."""
+        """The named model, or the default one for the horizon (a longer model serves a shorter horizon)."""
         if name is not None:
             if name not in self.models:
-                raise KeyError(name)
+                raise UnknownModel(f"no model named {name!r}", {"models": sorted(self.models)})
             model = self.models[name]
             if horizon is not None and horizon > model.card.horizon:
-                raise ValueError(f"model {name} predicts {model.card.horizon} frames, not {horizon}")
+                raise UnsupportedHorizon(f"model {name} predicts {model.card.horizon} frames, not {horizon}",
+                                         {"horizons": self.horizons()})
             return model
         horizon = horizon or min(self._defaults)
         if horizon in self._defaults:
             return self._defaults[horizon]
         longer = [m for h, m in sorted(self._defaults.items()) if h > horizon]
         if not longer:
-            raise ValueError(f"no model predicts {horizon} frames; available horizons: {sorted(self._defaults)}")
+            raise UnsupportedHorizon(f"no model predicts {horizon} frames; available horizons: {self.horizons()}",
+                                     {"horizons": self.horizons()})
         return longer[0]
 
     def horizons(self) -> list[int]:

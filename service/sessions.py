@@ -8,12 +8,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.errors import SessionLimitReached, UnknownSession
 from service.frames import PoseFormat
 from service.registry import LoadedModel
-
-
-class SessionLimitReached(RuntimeError):
-    pass
 
 
 @dataclass
@@ -74,6 +71,12 @@ class SessionStore:
         if session is not None and time.monotonic() - session.last_used > self.ttl_s:
             del self._sessions[session_id]
             return None
+        return session
+
+    def require(self, session_id: str) -> Session:
+        session = self.get(session_id)
+        if session is None:
+            raise UnknownSession()
         return session
 
     def delete(self, session_id: str) -> bool:

@@ -115,3 +115,11 @@ def walking_poses(frames: int = 10, joints: int = 22, seed: int = 0) -> np.ndarr
     base = rng.normal(scale=300, size=(1, joints, 3))
     drift = rng.normal(scale=8, size=(1, joints, 3))
     return base + drift * np.arange(frames)[:, None, None]
+
+
+def metric_value(text: str, name: str, **labels: str) -> float:
+    """Sum of the Prometheus samples called `name` whose labels include `labels` (0 when there is none)."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    return sum(sample.value for family in text_string_to_metric_families(text) for sample in family.samples
+               if sample.name == name and labels.items() <= sample.labels.items())

@@ -119,7 +119,8 @@ def load_sequences(
         if not folder.is_dir():
             folder = root / spec.directory / folder_name
         if not folder.is_dir():
-            raise FileNotFoundError(f"no data folder {folder}")
+            raise FileNotFoundError(f"no data folder {folder} (set MGCN_DATA_ROOT, or --data-root, to the folder "
+                                    f"that holds {spec.directory}/)")
         for action in actions or spec.actions:
             action_folder = folder / action if spec.name == "cmu" else folder
             for subaction, path in _subaction_files(action_folder, action, spec.subactions).items():

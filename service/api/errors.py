@@ -1,4 +1,4 @@
-"""One error enum, mapped once to HTTP status and the one error body shape."""
+"""One error enum, mapped once to HTTP status and the one error body shape; domain errors mapped to it here."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from fastapi.exceptions import RequestValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.routing import Match
+
+from service import errors as domain
 
 log = logging.getLogger(__name__)
 
@@ -45,10 +47,24 @@ RETRY_AFTER_S = {ErrorCode.overloaded: 1, ErrorCode.session_limit_reached: 5, Er
                  ErrorCode.rate_limited: 1}
 
 
+DOMAIN_CODES: dict[type[domain.DomainError], ErrorCode] = {
+    domain.UnknownModel: ErrorCode.unknown_model, domain.UnsupportedHorizon: ErrorCode.unsupported_horizon,
+    domain.InvalidPoses: ErrorCode.invalid_poses, domain.UnknownSession: ErrorCode.unknown_session,
+    domain.SessionLimitReached: ErrorCode.session_limit_reached, domain.Overloaded: ErrorCode.overloaded,
+    domain.InferenceFailed: ErrorCode.inference_failed,
+}
+
+
 class ServiceError(Exception):
+    """An error as the API reports it: a code, a message and what would work instead."""
+
     def __init__(self, code: ErrorCode, message: str, details: Any = None) -> None:
         super().__init__(message)
         self.code, self.message, self.details = code, message, details
+
+    @classmethod
+    def from_domain(cls, error: domain.DomainError) -> "ServiceError":
+        return cls(DOMAIN_CODES[type(error)], error.message, error.details)
 
     def body(self) -> dict:
         return {"error": {"code": self.code.value, "message": self.message, "details": self.details}}
@@ -82,6 +98,10 @@ def install_error_handlers(app: FastAPI) -> None:
     @app.exception_handler(ServiceError)
     async def _service_error(request: Request, error: ServiceError) -> Response:
         return error_response(error)
+
+    @app.exception_handler(domain.DomainError)
+    async def _domain_error(request: Request, error: domain.DomainError) -> Response:
+        return error_response(ServiceError.from_domain(error))
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, error: RequestValidationError) -> Response:

@@ -1,106 +1,61 @@
-"""HTTP routes of API v1: health, models, one-shot predictions and sessions."""
+"""HTTP routes of API v1: models, one-shot predictions and sessions."""
 
 from __future__ import annotations
 
 import time
-from typing import Annotated
 
-import numpy as np
-import orjson
-from fastapi import APIRouter, Depends, Request
-from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from fastapi import APIRouter
 from starlette.responses import Response
 
 from service import logs
+from service.api.deps import EngineDep
 from service.api.errors import ErrorCode, ServiceError
+from service.api.responses import json_response
+from service.engine import Engine
 from service.api.schemas import (
-    ErrorBody, Health, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
+    ErrorBody, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
     SessionCreate, SessionCreated, SessionInfo, SessionPoses,
 )
-from service.api.security import require_api_key
-from service.engine import Engine
+from service.errors import UnknownSession
 from service.frames import PoseFormat
-from service.metrics import METRICS
-from service.sessions import Session, SessionLimitReached
-
-
-def get_engine(request: Request) -> Engine:
-    engine = getattr(request.app.state, "engine", None)
-    if engine is None:
-        raise ServiceError(ErrorCode.not_ready, "models are not loaded yet")
-    return engine
-
-
-EngineDep = Annotated[Engine, Depends(get_engine)]
-
-
-def json_response(body: dict, status_code: int = 200) -> Response:
-    return Response(orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), status_code=status_code,
-                    media_type="application/json")
+from service.registry import LoadedModel
+from service.sessions import Session
 
 
 def _format(body) -> PoseFormat:
     return PoseFormat(units=body.units, layout=body.layout, frame=body.frame)
 
 
-health = APIRouter()
 _ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in (
     (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
     (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
     (500, "inference failed"), (503, "not ready"))}
-api = APIRouter(prefix="/v1", dependencies=[Depends(require_api_key)], responses=_ERRORS)
-metrics = APIRouter(dependencies=[Depends(require_api_key)])
-
-
-@health.get("/healthz", response_model=Health)
-def healthz() -> Response:
-    """Alive: the process answers."""
-    return json_response({"status": "ok"})
-
-
-@health.get("/readyz", response_model=Health, responses={503: {"description": "not ready"}})
-def readyz(request: Request) -> Response:
-    """Ready: every model loaded and warmed up."""
-    problem = getattr(request.app.state, "load_error", None)
-    if getattr(request.app.state, "engine", None) is None:
-        return json_response({"status": "not ready", "detail": problem or "starting"}, 503)
-    return json_response({"status": "ready"})
-
-
-@metrics.get("/metrics", include_in_schema=False)
-def prometheus(engine: EngineDep) -> Response:
-    METRICS.active_sessions.set(len(engine.sessions))
-    return Response(generate_latest(METRICS.registry), media_type=CONTENT_TYPE_LATEST)
+api = APIRouter(prefix="/v1", responses=_ERRORS)  # the API key, where set, is checked by ApiKeyMiddleware
 
 
 @api.get("/models", response_model=ModelList)
 def list_models(engine: EngineDep) -> Response:
+    registry = engine.registry
     models = []
-    for model in engine.registry.models.values():
-        card = model.card.raw
+    for model in registry.models.values():
+        card = model.card
         models.append({
-            "name": card["name"], "skeleton": {k: card["skeleton"][k] for k in ("name", "joint_names", "parents")},
-            "input_frames": card["input_frames"],
-            "horizons": sorted({h for h in (10, 25) if h <= card["horizon"]} | {card["horizon"]}),
-            "fps": card["fps"], "units": card["units"], "dataset": card["dataset"], "preset": card["preset"],
-            "accuracy": card.get("validation"),
+            "name": card.name, "skeleton": {"name": card.skeleton, "joint_names": card.joint_names,
+                                            "parents": card.parents},
+            "input_frames": card.input_frames,
+            "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
+            "fps": card.fps, "units": card.units, "dataset": card.dataset, "preset": card.preset,
+            "accuracy": card.validation,
         })
-    defaults = {str(h): engine.registry.resolve(None, h).card.name for h in engine.registry.horizons()}
+    defaults = {str(h): registry.resolve(None, h).card.name for h in registry.horizons()}
     return json_response({"models": models, "default_by_horizon": defaults})
 
 
-async def _predict_one(engine: Engine, body: PredictRequest | PredictBatchRequest, windows_poses: list) -> tuple:
+async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
+                   windows_poses: list) -> tuple[LoadedModel, int, list]:
     fmt = _format(body)
     model, horizon = engine.resolve(body.model, body.horizon, fmt)
-    rows, motions = [], []
-    for poses in windows_poses:
-        window, motion = engine.to_model_frame(poses, fmt, model)
-        engine.check_window(window, model)
-        rows.append(window)
-        motions.append(motion)
-    future = await engine.predict(model, np.stack(rows), horizon)
-    frames = [engine.from_model_frame(f, fmt, model, m) for f, m in zip(future, motions)]
-    return model, horizon, frames
+    return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses)
 
 
 def _prediction_body(model, horizon: int, units: str, started: float, **frames) -> dict:
@@ -112,7 +67,7 @@ def _prediction_body(model, horizon: int, units: str, started: float, **frames) 
 async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     """The next `horizon` poses after the 10 given ones."""
     started = time.perf_counter()
-    model, horizon, frames = await _predict_one(engine, body, [body.poses])
+    model, horizon, frames = await _predict(engine, body, [body.poses])
     return json_response(_prediction_body(model, horizon, body.units, started, frames=frames[0]))
 
 
@@ -122,19 +77,8 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     started = time.perf_counter()
     if len(body.windows) > engine.settings.max_batch_windows:
         raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_batch_windows} windows a request")
-    model, horizon, frames = await _predict_one(engine, body, [w.poses for w in body.windows])
+    model, horizon, frames = await _predict(engine, body, [w.poses for w in body.windows])
     return json_response(_prediction_body(model, horizon, body.units, started, predictions=frames))
-
-
-def _unknown_session() -> ServiceError:
-    return ServiceError(ErrorCode.unknown_session, "no such session (expired, deleted or never created)")
-
-
-def _session_or_404(engine: Engine, session_id: str) -> Session:
-    session = engine.sessions.get(session_id)
-    if session is None:
-        raise _unknown_session()
-    return session
 
 
 def _session_info(session: Session, ttl_s: float) -> dict:
@@ -149,10 +93,7 @@ def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
     fmt = _format(body)
     model, horizon = engine.resolve(body.model, body.horizon, fmt)
-    try:
-        session = engine.sessions.create(model, horizon, fmt)
-    except SessionLimitReached as error:
-        raise ServiceError(ErrorCode.session_limit_reached, str(error)) from None
+    session = engine.sessions.create(model, horizon, fmt)
     return json_response({"session_id": session.session_id, "ttl_s": engine.settings.session_ttl_s,
                           "model": model.card.name, "horizon": horizon}, 201)
 
@@ -161,28 +102,27 @@ def create_session(body: SessionCreate, engine: EngineDep) -> Response:
 async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -> Response:
     """Appends poses; once 10 are buffered, answers the prediction from the latest 10."""
     started = time.perf_counter()
-    session = _session_or_404(engine, session_id)
+    session = engine.sessions.require(session_id)
     if len(body.poses) > engine.settings.max_frames_per_message:
         raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_frames_per_message} poses a message")
-    rows, motion = engine.to_model_frame(body.poses, session.pose_format, session.model)
+    fmt, model = session.pose_format, session.model
+    rows, motion = engine.poses_in(body.poses, fmt, model)
     session.append(rows, motion)
     window, world = session.window(), session.world
     prediction = None
     if window is not None:
-        future = await engine.predict(session.model, window[None], session.horizon)
-        frames = engine.from_model_frame(future[0], session.pose_format, session.model, world)
-        prediction = _prediction_body(session.model, session.horizon, session.pose_format.units, started,
-                                      frames=frames)
+        (frames,) = await engine.forecast(model, session.horizon, fmt, window[None], [world])
+        prediction = _prediction_body(model, session.horizon, fmt.units, started, frames=frames)
     return json_response({"buffered": session.buffered, "prediction": prediction})
 
 
 @api.get("/sessions/{session_id}", response_model=SessionInfo)
 def get_session(session_id: str, engine: EngineDep) -> Response:
-    return json_response(_session_info(_session_or_404(engine, session_id), engine.settings.session_ttl_s))
+    return json_response(_session_info(engine.sessions.require(session_id), engine.settings.session_ttl_s))
 
 
 @api.delete("/sessions/{session_id}", status_code=204)
 def delete_session(session_id: str, engine: EngineDep) -> Response:
     if not engine.sessions.delete(session_id):
-        raise _unknown_session()
+        raise UnknownSession()
     return Response(status_code=204)

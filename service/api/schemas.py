@@ -7,12 +7,14 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.frames import Frame, Layout, Units
+from service.registry import WINDOW_POSES
 
 MAX_HORIZON = 100  # frames a request may ask for; the model decides what it serves
 
 Point = Annotated[list[float], Field(min_length=3, max_length=3, description="x, y, z")]
 Pose = Annotated[list[Point], Field(min_length=1, max_length=64, description="[joints][3]")]
-Window = Annotated[list[Pose], Field(min_length=10, max_length=10, description="exactly 10 poses, oldest first")]
+Window = Annotated[list[Pose], Field(min_length=WINDOW_POSES, max_length=WINDOW_POSES,
+                                     description=f"exactly {WINDOW_POSES} poses, oldest first")]
 
 
 class PoseOptions(BaseModel):
@@ -31,7 +33,7 @@ class ModelSelection(PoseOptions):
 
 
 class PredictRequest(ModelSelection):
-    poses: Window = Field(..., description="the latest 10 poses, oldest first, [frames][joints][3]")
+    poses: Window = Field(..., description=f"the latest {WINDOW_POSES} poses, oldest first, [frames][joints][3]")
 
 
 class BatchWindow(BaseModel):

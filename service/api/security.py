@@ -1,13 +1,20 @@
-"""The optional API key: constant-time comparison, header or websocket hello."""
+"""The optional API key: constant-time comparison, from a header or the websocket hello.
+
+The rule: with MGCN_API_KEY set, every HTTP route but /healthz and /readyz needs the key (API, metrics,
+docs, schema and demo page alike), checked once, in ApiKeyMiddleware; websocket streams check it at hello.
+"""
 
 from __future__ import annotations
 
 import hmac
 
-from fastapi import Request
+from starlette.datastructures import Headers
+from starlette.types import ASGIApp, Receive, Scope, Send
 
-from service.api.errors import ErrorCode, ServiceError
+from service.api.errors import ErrorCode, ServiceError, error_response
 from service.settings import Settings
+
+OPEN_PATHS = frozenset({"/healthz", "/readyz"})  # orchestrators probe these without credentials
 
 
 def key_matches(settings: Settings, offered: str | None) -> bool:
@@ -24,6 +31,15 @@ def offered_key(headers) -> str | None:
     return key
 
 
-def require_api_key(request: Request) -> None:
-    if not key_matches(request.app.state.settings, offered_key(request.headers)):
-        raise ServiceError(ErrorCode.unauthorized, "a valid API key is required (X-API-Key header)")
+class ApiKeyMiddleware:
+    """401 for any HTTP request without the key, before its body is read; websockets pass to their hello."""
+
+    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+        self.app, self.settings = app, settings
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (scope["type"] == "http" and self.settings.api_key is not None and scope["path"] not in OPEN_PATHS
+                and not key_matches(self.settings, offered_key(Headers(scope=scope)))):
+            denied = ServiceError(ErrorCode.unauthorized, "a valid API key is required (X-API-Key header)")
+            return await error_response(denied)(scope, receive, send)
+        await self.app(scope, receive, send)

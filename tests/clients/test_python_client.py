@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import time
 
 import numpy as np
 import pytest
@@ -129,3 +130,34 @@ def test_replay_scores_a_recording(start_server, tmp_path, capsys):
     assert "/171 predictions" in out and answered >= 160 and "| MPJPE mm |" in out and "p99" in out
     mpjpe = [float(v) for v in out.split("| MPJPE mm |")[1].split("\n")[0].strip(" |").split("|")]
     assert len(mpjpe) == 6 and all(0 < v < 300 for v in mpjpe) and mpjpe == sorted(mpjpe[:4]) + mpjpe[4:]
+
+
+def test_streams_end_once_the_last_due_prediction_is_in(start_server):
+    _, base, _ = start_server()
+
+    async def async_stream() -> list[int]:
+        async with AsyncMotionClient(base) as client:
+            return [p.seq async for p in client.stream(CLIP[:22], horizon=10, model="cmu-small-t25", every=5,
+                                                       drain_s=30)]
+
+    with MotionClient(base) as client:
+        started = time.perf_counter()
+        seqs = [p.seq for p in client.stream(CLIP[:22], horizon=10, model="cmu-small-t25", every=5, drain_s=30)]
+        took = time.perf_counter() - started
+    assert seqs[-1] == 19 and took < 10  # poses 9, 14 and 19 are due; pose 21 is not: no 30 s wait
+    started = time.perf_counter()
+    assert asyncio.run(async_stream())[-1] == 19 and time.perf_counter() - started < 10
+
+
+def test_replay_takes_the_demo_clip_and_infers_the_skeleton(start_server, tmp_path, capsys):
+    _, base, _ = start_server()
+    replay([str(WEB_DIR / "clip_cmu_walking.json"), "--url", base, "--horizon", "25", "--frames", "40", "--fast"])
+    out = capsys.readouterr().out  # 25 joints: the CMU model, without --dataset
+    assert "with cmu-small-t25" in out and "| MPJPE mm |" in out
+    answered, expected = map(int, out.split(" predictions")[0].split(", ")[-1].split("/"))
+    assert expected == 31 and (answered == expected or f"scored the {answered} windows" in out)
+    unknown = tmp_path / "motion.csv"
+    unknown.write_text("1,2,3\n")
+    with pytest.raises(SystemExit) as error:
+        replay([str(unknown), "--url", base])
+    assert "unknown recording format" in str(error.value) and ".npy" in str(error.value) and ".json" in str(error.value)

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.registry import LoadedModel
-from tests.conftest import make_settings, walking_poses
+from tests.conftest import make_settings, metric_value, walking_poses
 
 POSES = walking_poses(40)
 
@@ -50,7 +50,7 @@ def test_a_full_queue_sheds_with_retry_after(models_dir):
         assert shed.status_code == 429 and shed.json()["error"]["code"] == "overloaded"
         assert shed.headers["retry-after"] == "1"
         assert client.post("/v1/predict", json={"poses": POSES[:10].tolist(), "horizon": 10}).status_code == 200
-        assert "mgcn_shed_total" in client.get("/metrics").text
+        assert metric_value(client.get("/metrics").text, "mgcn_shed_total") == 1
 
 
 def test_a_failing_inference_answers_500_and_the_server_keeps_serving(models_dir, monkeypatch):

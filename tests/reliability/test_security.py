@@ -10,7 +10,8 @@ from tests.conftest import make_settings, walking_poses
 
 PROTECTED = [("get", "/v1/models"), ("post", "/v1/predict"), ("post", "/v1/predict/batch"),
              ("post", "/v1/sessions"), ("get", "/v1/sessions/abc"), ("delete", "/v1/sessions/abc"),
-             ("post", "/v1/sessions/abc/poses"), ("get", "/metrics")]
+             ("post", "/v1/sessions/abc/poses"), ("get", "/metrics"), ("get", "/docs"), ("get", "/openapi.json"),
+             ("get", "/"), ("get", "/web/index.html"), ("get", "/docs-assets/swagger-ui.css"), ("get", "/nowhere")]
 
 
 def test_every_route_but_health_needs_the_key(models_dir):
@@ -21,7 +22,8 @@ def test_every_route_but_health_needs_the_key(models_dir):
                 response = client.request(method, path, headers=headers, json={})
                 assert response.status_code == 401, (method, path, headers)
                 assert response.json()["error"]["code"] == "unauthorized"
-        assert client.get("/v1/models", headers={"X-API-Key": "s3cret"}).status_code == 200
+        for path in ("/v1/models", "/metrics", "/docs", "/openapi.json", "/", "/web/index.html"):
+            assert client.get(path, headers={"X-API-Key": "s3cret"}).status_code == 200, path
         assert client.get("/v1/models", headers={"Authorization": "Bearer s3cret"}).status_code == 200
         window = {"poses": walking_poses().tolist(), "horizon": 10}
         assert client.post("/v1/predict", json=window, headers={"X-API-Key": "s3cret"}).status_code == 200

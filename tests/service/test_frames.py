@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from service.frames import PoseError, PoseFormat, _rot_y, from_model_frame, to_model_frame
+from service.errors import InvalidPoses
+from service.frames import PoseFormat, _rot_y, from_model_frame, to_model_frame
 
 
 @pytest.fixture
@@ -45,11 +46,11 @@ def test_units_and_layout(card):
 
 
 def test_bad_poses(card):
-    with pytest.raises(PoseError, match="shape"):
+    with pytest.raises(InvalidPoses, match="shape"):
         to_model_frame(np.zeros((10, 21, 3)), PoseFormat(), card)
-    with pytest.raises(PoseError, match="NaN"):
+    with pytest.raises(InvalidPoses, match="NaN"):
         to_model_frame(np.full((10, 22, 3), np.nan), PoseFormat(), card)
-    with pytest.raises(PoseError, match="beyond"):
+    with pytest.raises(InvalidPoses, match="beyond"):
         to_model_frame(np.full((10, 22, 3), 2e4), PoseFormat(), card)
-    with pytest.raises(PoseError, match="does not fit"):
+    with pytest.raises(InvalidPoses, match="does not fit"):
         PoseFormat(layout="cmu38").check(card)

@@ -1,8 +1,10 @@
+import re
+
 import numpy as np
 import pytest
 
 from service.frames import PoseFormat
-from tests.conftest import walking_poses
+from tests.conftest import metric_value, walking_poses
 
 POSES = walking_poses()
 
@@ -158,15 +160,32 @@ def test_metrics_are_prometheus_text(client):
         for seq, pose in enumerate(POSES):
             ws.send_json({"type": "pose", "seq": seq, "joints": pose.tolist()})
         ws.receive_json()
+    client.get("/openapi.json")
+    client.get("/web/index.html")
     text = client.get("/metrics").text
-    for name in ("mgcn_requests_total", "mgcn_inference_seconds_bucket", "mgcn_queue_seconds_bucket",
-                 "mgcn_batch_size_bucket", "mgcn_active_sessions", "mgcn_shed_total",
-                 "mgcn_stream_prediction_seconds_bucket", "mgcn_request_seconds_bucket"):
-        assert name in text
-    assert 'route="/v1/predict",status="200"' in text
+    model = client.get("/v1/models").json()["default_by_horizon"]["10"]
+    assert metric_value(text, "mgcn_requests_total", route="/v1/predict", status="200") >= 1
+    assert metric_value(text, "mgcn_request_seconds_count", route="/v1/predict") >= 1
+    assert metric_value(text, "mgcn_requests_total", route="/openapi.json", status="200") >= 1  # a route, not
+    assert metric_value(text, "mgcn_requests_total", route="/web/{path}", status="200") >= 1  # "unmatched"
+    assert metric_value(text, "mgcn_predictions_total", model=model) >= 2  # HTTP and the stream
+    for histogram in ("mgcn_inference_seconds", "mgcn_queue_seconds", "mgcn_batch_size"):
+        assert metric_value(text, f"{histogram}_count", model=model) >= 2, histogram
+    assert metric_value(text, "mgcn_stream_prediction_seconds_count", model=model) >= 1
+    assert metric_value(text, "mgcn_stream_messages_total", type="hello") >= 1
 
 
 def test_world_frame_requires_the_full_tree(registry):
     card = registry.resolve(None, 10).card
     with pytest.raises(ValueError, match="full-tree"):
         PoseFormat(frame="world").check(card)
+
+
+def test_the_api_docs_work_offline(client):
+    page = client.get("/docs")
+    assert page.status_code == 200 and "/openapi.json" in page.text
+    assets = re.findall(r'(?:src|href)="([^"]+)"', page.text)
+    assert assets and all(a.startswith("/docs-assets/") for a in assets), assets  # nothing from a CDN
+    for asset in assets:
+        assert client.get(asset).status_code == 200, asset
+    assert client.get("/openapi.json").json()["info"]["title"] == "MGCN motion prediction"

@@ -2,6 +2,7 @@ import shutil
 
 import pytest
 
+from service.errors import UnknownModel, UnsupportedHorizon
 from service.registry import ModelLoadError, ModelRegistry
 from tests.conftest import make_settings
 
@@ -12,9 +13,10 @@ def test_bundled_models_load_with_defaults_per_horizon(registry):
     assert registry.resolve(None, 25).card.skeleton == "h36m"
     cmu = next(name for name in registry.models if name.startswith("cmu"))
     assert registry.resolve(cmu, 10).card.horizon == 25  # a longer model serves a shorter horizon
-    with pytest.raises(KeyError):
+    with pytest.raises(UnknownModel) as unknown:
         registry.resolve("nope", 10)
-    with pytest.raises(ValueError, match="predicts 10 frames"):
+    assert unknown.value.details == {"models": sorted(registry.models)}
+    with pytest.raises(UnsupportedHorizon, match="predicts 10 frames"):
         registry.resolve(registry.resolve(None, 10).card.name, 25)
 
 

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -48,3 +50,24 @@ def test_a_corrupt_model_fails_start_up_with_its_name(tmp_path):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode != 0
     assert "broken.onnx" in result.stderr and "Traceback" not in result.stderr
+
+
+def _log_events(path: str) -> list[str]:
+    return [json.loads(line).get("message", "") for line in Path(path).read_text().splitlines() if line.startswith("{")]
+
+
+def test_ready_is_logged_once_bound_and_a_taken_port_fails_without_it(start_server):
+    process, _, port = start_server()
+    assert _log_events(process.log_path).count("ready") == 1
+    taken = subprocess.run([sys.executable, "-m", "service.cli", "--port", str(port)], capture_output=True,
+                           text=True, timeout=60)
+    assert taken.returncode != 0
+    assert '"message":"ready"' not in taken.stdout + taken.stderr and "address already in use" in (taken.stdout + taken.stderr)
+
+
+def test_the_container_healthcheck_follows_the_port_setting(start_server):
+    _, _, port = start_server()
+    probe = [sys.executable, "-m", "service.healthcheck"]
+    assert subprocess.run(probe, env={**os.environ, "MGCN_PORT": str(port)}, timeout=30).returncode == 0
+    assert subprocess.run(probe, env={**os.environ, "MGCN_PORT": str(free_port())}, capture_output=True,
+                          timeout=30).returncode != 0

@@ -20,6 +20,7 @@ from mgcn_client.errors import ServiceError, StreamClosed, from_response, from_s
 POSE_HEADER = struct.Struct("<q")
 PREDICTION_HEADER = struct.Struct("<qf")
 RESUMABLE_CLOSE_CODES = {1001, 1006, 1011, 1012, 1013}  # going away, abnormal, error, restart, try later
+WINDOW_POSES = 10  # the API's window; /v1/models gives each model's input_frames
 
 
 @dataclass(frozen=True)
@@ -160,8 +161,9 @@ class MotionClient(_Base):
                drain_s: float = 2.0) -> Iterator[StreamPrediction]:
         """Sends poses one by one (paced at `fps` if given) and yields predictions as they arrive.
 
-        A dropped connection is resumed up to `reconnect` times: a new hello, and the last 10 poses
-        sent again so the window is full at once.
+        It ends as soon as the prediction of the last pose that is due one has arrived (waiting at most
+        `drain_s` for it). A dropped connection is resumed up to `reconnect` times: a new hello, and the
+        last 10 poses sent again so the window is full at once.
         """
         history: list[tuple[int, np.ndarray]] = []
         attempts = 0
@@ -171,8 +173,10 @@ class MotionClient(_Base):
                 with sync_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
                     ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
                     shape = _ready(ws.recv(timeout=10))["frames_shape"]
-                    for seq, pose in history[-10:]:
+                    due = _LastDue(every)  # a new connection is a new session: its count starts again
+                    for seq, pose in history[-WINDOW_POSES:]:
                         ws.send(_encode_pose(seq, pose, encoding))
+                        due.sent(seq)
                     started, sent = time.perf_counter(), 0  # pacing restarts with each connection
                     while True:
                         if fps:  # until the next send, deliver what arrives (latency is not the client's)
@@ -183,20 +187,27 @@ class MotionClient(_Base):
                                     break
                                 if (prediction := _decode(message, shape)) is not None:
                                     yield prediction
+                                    due.answered = prediction.seq
                         item = next(iterator, None)
                         if item is None:
                             break
                         seq, pose = item
                         sent += 1
-                        history = (history + [(seq, np.asarray(pose))])[-10:]
+                        history = (history + [(seq, np.asarray(pose))])[-WINDOW_POSES:]
                         ws.send(_encode_pose(seq, pose, encoding))
+                        due.sent(seq)
                         while (message := _poll(ws, 0)) is not None:
                             if (prediction := _decode(message, shape)) is not None:
                                 yield prediction
+                                due.answered = prediction.seq
                     deadline = time.perf_counter() + drain_s
-                    while (message := _poll(ws, max(0.0, deadline - time.perf_counter()))) is not None:
+                    while not due.done:
+                        message = _poll(ws, max(0.0, deadline - time.perf_counter()))
+                        if message is None:
+                            break
                         if (prediction := _decode(message, shape)) is not None:
                             yield prediction
+                            due.answered = prediction.seq
                     return
             except ConnectionClosed as closed:
                 code = closed.rcvd.code if closed.rcvd else 1006
@@ -209,6 +220,25 @@ class MotionClient(_Base):
                 if attempts > reconnect:
                     raise StreamClosed("connection_failed", str(error)) from None
                 time.sleep(min(2.0, 0.2 * 2**attempts))
+
+
+class _LastDue:
+    """The pose whose prediction the server owes last: it answers every `every`-th pose once 10 are in,
+    and always the newest one due, so a stream is over once that one has arrived."""
+
+    def __init__(self, every: int) -> None:
+        self.every, self.count = every, 0
+        self.seq: int | None = None  # the last pose sent whose prediction is due
+        self.answered: int | None = None  # the seq of the latest prediction received
+
+    def sent(self, seq: int) -> None:
+        self.count += 1
+        if self.count >= WINDOW_POSES and (self.count - WINDOW_POSES) % self.every == 0:
+            self.seq = seq
+
+    @property
+    def done(self) -> bool:
+        return self.seq is None or self.answered == self.seq
 
 
 def _poll(ws, timeout: float):
@@ -279,7 +309,8 @@ class AsyncMotionClient(_Base):
     async def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None,
                      every: int = 1, encoding: str = "f32", fps: float | None = None,
                      drain_s: float = 2.0) -> AsyncIterator[StreamPrediction]:
-        """Sends poses (paced at `fps` if given) and yields predictions as they arrive."""
+        """Sends poses (paced at `fps` if given) and yields predictions as they arrive; it ends as soon as the
+        prediction of the last pose that is due one has arrived (waiting at most `drain_s` for it)."""
         async with async_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
             await ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
             shape = _ready(await asyncio.wait_for(ws.recv(), 10))["frames_shape"]
@@ -295,19 +326,22 @@ class AsyncMotionClient(_Base):
 
             task = asyncio.create_task(reader())
             started = time.perf_counter()
+            due = _LastDue(every)
             try:
                 for seq, pose in enumerate(poses):
                     if fps:
                         await asyncio.sleep(max(0.0, started + seq / fps - time.perf_counter()))
                     await ws.send(_encode_pose(seq, pose, encoding))
+                    due.sent(seq)
                     while not received.empty():
                         message = received.get_nowait()
                         if message is None:
                             raise StreamClosed("stream_closed", "the server closed the stream")
                         if (prediction := _decode(message, shape)) is not None:
                             yield prediction
+                            due.answered = prediction.seq
                 deadline = time.perf_counter() + drain_s
-                while (remaining := deadline - time.perf_counter()) > 0:
+                while not due.done and (remaining := deadline - time.perf_counter()) > 0:
                     try:
                         message = await asyncio.wait_for(received.get(), remaining)
                     except asyncio.TimeoutError:
@@ -316,6 +350,7 @@ class AsyncMotionClient(_Base):
                         break
                     if (prediction := _decode(message, shape)) is not None:
                         yield prediction
+                        due.answered = prediction.seq
             finally:
                 task.cancel()
 

@@ -8,6 +8,7 @@ client saw. The end-to-end check that the deployed service predicts what the off
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -21,36 +22,60 @@ from mgcn_client.errors import ServiceError
 HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
 
 
-def load_recording(path: Path, dataset: str | None, joints: int) -> np.ndarray:
-    """(frames, joints, 3) positions in mm at 25 fps, in the model's joint order.
+FORMATS = ("'.npy': an array (frames, joints, 3) in mm; '.json': {\"frames\": [frames][joints][3]} as the demo "
+           "page takes (units mm, or \"units\": \"m\"); '.txt'/'.txt.gz': H3.6M or CMU exp-map text")
+DATASET_BY_JOINTS = {22: "h36m", 25: "cmu"}  # the models' used joints
+DATASET_BY_WIDTH = {99: "h36m", 117: "cmu"}  # exp-map values a line
 
-    `.npy` files are taken as they are; exp-map text files go through the project's loaders
-    (the same FK, downsampling and joint selection as training).
-    """
+
+def read_positions(path: Path) -> np.ndarray | None:
+    """(frames, joints, 3) mm from a .npy or .json clip; None for exp-map text; any other file is an error."""
     if path.suffix == ".npy":
         positions = np.load(path)
-        if positions.ndim != 3 or positions.shape[1:] != (joints, 3):
-            sys.exit(f"{path}: expected an array (frames, {joints}, 3), got {positions.shape}")
-        return positions.astype(np.float32)
-    try:
-        from model.data import get_dataset
-        from model.data.expmap_text import load_positions
-    except ImportError:
-        sys.exit("exp-map files need the project's loaders (pip install the mgcn-motion package); or pass a .npy")
-    spec = get_dataset(dataset or ("cmu" if joints == 25 else "h36m"))
-    return load_positions(path, spec.skeleton)[:, list(spec.skeleton.used_joints)]
-
-
-def guess_dataset(path: Path) -> str | None:
-    """h36m or cmu from the exp-map text's width (99 or 117 values a line); None for .npy."""
-    if path.suffix == ".npy":
+    elif path.suffix == ".json":
+        clip = json.loads(path.read_text())
+        frames = clip.get("frames") if isinstance(clip, dict) else None
+        if frames is None:
+            raise ValueError(f"{path}: a JSON clip needs \"frames\": [frames][joints][3]")
+        positions = np.asarray(frames, dtype=np.float64) * (1000.0 if clip.get("units") == "m" else 1.0)
+    elif path.name.endswith((".txt", ".txt.gz")):
         return None
+    else:
+        raise ValueError(f"{path}: unknown recording format; known: {FORMATS}")
+    if positions.ndim != 3 or positions.shape[2] != 3:
+        raise ValueError(f"{path}: expected (frames, joints, 3) positions, got {positions.shape}")
+    return positions.astype(np.float32)
+
+
+def guess_dataset(path: Path, positions: np.ndarray | None) -> str | None:
+    """h36m or cmu: from the joint count of positions, or from the exp-map text's width."""
+    if positions is not None:
+        return DATASET_BY_JOINTS.get(positions.shape[1])
     import gzip
 
     opener = gzip.open if path.suffix == ".gz" else open
     with opener(path, "rt") as text:
-        width = len(text.readline().split(","))
-    return {99: "h36m", 117: "cmu"}.get(width)
+        return DATASET_BY_WIDTH.get(len(text.readline().split(",")))
+
+
+def load_recording(path: Path, positions: np.ndarray | None, dataset: str, joints: int) -> np.ndarray:
+    """(frames, joints, 3) positions in mm at 25 fps, in the model's joint order.
+
+    Clips (.npy, .json) are taken as they are; exp-map text files go through the project's loaders
+    (the same FK, downsampling and joint selection as training).
+    """
+    if positions is None:
+        try:
+            from model.data import get_dataset
+            from model.data.expmap_text import load_positions
+        except ImportError:
+            sys.exit("exp-map files need the project's loaders (pip install the mgcn-motion package); "
+                     "or pass a .npy or .json clip")
+        spec = get_dataset(dataset)
+        positions = load_positions(path, spec.skeleton)[:, list(spec.skeleton.used_joints)]
+    if positions.shape[1:] != (joints, 3):
+        sys.exit(f"{path}: the model takes (frames, {joints}, 3) positions, got {positions.shape}")
+    return positions.astype(np.float32)
 
 
 def score(recording: np.ndarray, predictions: dict[int, np.ndarray], fps: int) -> dict[int, float]:
@@ -81,27 +106,29 @@ def main(argv: list[str] | None = None) -> None:
 def _replay(argv: list[str] | None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-replay", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("recording", type=Path, help="H3.6M/CMU exp-map text (.txt, .txt.gz) or .npy positions")
+    parser.add_argument("recording", type=Path, help=f"the motion to replay: {FORMATS}")
     parser.add_argument("--url", default="http://127.0.0.1:8000", help="service base URL")
     parser.add_argument("--model", help="model name (default: the service's default for the horizon)")
     parser.add_argument("--horizon", type=int, default=10)
-    parser.add_argument("--dataset", choices=["h36m", "cmu"], help="for exp-map files (default: from the model)")
+    parser.add_argument("--dataset", choices=["h36m", "cmu"],
+                        help="default: from the joint count of a clip, or the width of exp-map text")
     parser.add_argument("--speed", type=float, default=1.0, help="playback speed: 1 = the recording's frame rate")
-    parser.add_argument("--fast", action="store_true", help="as fast as possible (the server then skips to the "
-                                                            "newest window instead of answering every pose)")
+    parser.add_argument("--fast", action="store_true", help="as fast as possible: the server then answers only the "
+                                                            "newest window, so only those predictions are scored")
     parser.add_argument("--frames", type=int, help="replay only the first N frames")
     parser.add_argument("--api-key")
     args = parser.parse_args(argv)
 
     with MotionClient(args.url, args.api_key) as client:
         models = {m["name"]: m for m in client.models()}
-        dataset = args.dataset or guess_dataset(args.recording) or "h36m"
+        positions = read_positions(args.recording)
+        dataset = args.dataset or guess_dataset(args.recording, positions) or "h36m"
         model_name = args.model or next((m["name"] for m in models.values()
                                          if args.horizon in m["horizons"] and m["dataset"] == dataset), None)
         if model_name not in models:
             sys.exit(f"mgcn-replay: no {dataset} model for horizon {args.horizon}; models: {sorted(models)}")
         card = models[model_name]
-        recording = load_recording(args.recording, args.dataset or card["dataset"], len(card["skeleton"]["joint_names"]))
+        recording = load_recording(args.recording, positions, card["dataset"], len(card["skeleton"]["joint_names"]))
         if args.frames:
             recording = recording[:args.frames]
         predictions: dict[int, np.ndarray] = {}
@@ -127,6 +154,9 @@ def _replay(argv: list[str] | None) -> None:
     expected = max(0, len(recording) - card["input_frames"] + 1)
     print(f"{args.recording.name}: {len(recording)} poses in {elapsed:.1f} s with {model_name}, "
           f"{len(predictions)}/{expected} predictions")
+    if len(predictions) < expected:
+        print(f"scored the {len(predictions)} windows the server answered of {expected} (with --fast it answers "
+              f"only the newest window when poses arrive faster than it predicts; replay in real time to score all)")
     print("| horizon | " + " | ".join(f"{ms} ms" for ms in errors) + " |")
     print("|---|" + "---|" * len(errors))
     print("| MPJPE mm | " + " | ".join(f"{v:.1f}" for v in errors.values()) + " |")

@@ -1,0 +1,27 @@
+"""What routes depend on, the FastAPI way: the engine, for HTTP and websocket routes alike."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends
+from starlette.requests import HTTPConnection
+
+from service.api.errors import ErrorCode, ServiceError
+from service.engine import Engine
+
+
+def current_engine(connection: HTTPConnection) -> Engine | None:
+    """The engine once every model is loaded and warmed up; None before start-up ends and after shutdown."""
+    return getattr(connection.app.state, "engine", None)
+
+
+def ready_engine(connection: HTTPConnection) -> Engine:
+    engine = current_engine(connection)
+    if engine is None:
+        raise ServiceError(ErrorCode.not_ready, "models are not loaded yet")
+    return engine
+
+
+EngineDep = Annotated[Engine, Depends(ready_engine)]
+MaybeEngineDep = Annotated[Engine | None, Depends(current_engine)]

@@ -1,0 +1,27 @@
+"""The stream's binary frames (encoding 'f32'), little-endian: poses in, predictions out."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+from service.errors import InvalidPoses
+
+POSE_HEADER = struct.Struct("<q")  # pose: int64 seq, then float32 joints*3
+PREDICTION_HEADER = struct.Struct("<qf")  # prediction: int64 seq, float32 latency_ms, then float32 frames
+LAYOUT = {"pose": "int64 seq, then float32 pose_shape, little-endian",
+          "prediction": "int64 seq, float32 latency_ms, then float32 frames_shape"}
+
+
+def decode_pose(data: bytes, values: int) -> tuple[int, np.ndarray]:
+    """A binary pose of `values` floats -> (seq, (1, joints, 3) pose); a wrong size raises InvalidPoses."""
+    expected = POSE_HEADER.size + 4 * values
+    if len(data) != expected:
+        raise InvalidPoses(f"binary pose must be {expected} bytes (int64 seq, {values} float32), got {len(data)}")
+    (seq,) = POSE_HEADER.unpack_from(data)
+    return seq, np.frombuffer(data, dtype="<f4", offset=POSE_HEADER.size).reshape(1, -1, 3)
+
+
+def encode_prediction(seq: int, latency_ms: float, frames: np.ndarray) -> bytes:
+    return PREDICTION_HEADER.pack(seq, latency_ms) + frames.astype("<f4").tobytes()

@@ -1,0 +1,263 @@
+"""One stream connection: a receive loop that validates and buffers poses, one sender task, one prediction in flight.
+
+A slow reader gets only the newest prediction (a one-slot mailbox), so nothing grows without bound.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections import deque
+
+import numpy as np
+import orjson
+from fastapi import WebSocket
+from starlette.websockets import WebSocketDisconnect, WebSocketState
+
+from service.api.errors import ErrorCode, ServiceError
+from service.api.security import key_matches, offered_key
+from service.api.stream.codec import LAYOUT, decode_pose, encode_prediction
+from service.api.stream.messages import MESSAGE_TYPES, error_message, parse_hello
+from service.engine import Engine
+from service.errors import DomainError
+from service.metrics import METRICS
+from service.sessions import Session
+
+CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_TRY_LATER = (
+    1001, 1003, 1007, 1008, 1009, 1013)
+MAX_CONTROL_BACKLOG = 64
+
+
+def _api_error(error: ServiceError | DomainError) -> ServiceError:
+    return error if isinstance(error, ServiceError) else ServiceError.from_domain(error)
+
+
+class Outbox:
+    """What a connection still has to send: control messages in order, and only the newest prediction."""
+
+    def __init__(self) -> None:
+        self.control: deque[bytes | str] = deque()
+        self.prediction: bytes | str | None = None
+        self.ready = asyncio.Event()
+
+    def put_control(self, message: bytes | str) -> bool:
+        if len(self.control) >= MAX_CONTROL_BACKLOG:
+            return False
+        self.control.append(message)
+        self.ready.set()
+        return True
+
+    def put_prediction(self, message: bytes | str) -> None:
+        self.prediction = message  # an unsent older prediction is superseded, never queued
+        self.ready.set()
+
+    def take(self) -> bytes | str | None:
+        if self.control:
+            return self.control.popleft()
+        message, self.prediction = self.prediction, None
+        if not self.control:
+            self.ready.clear()
+        return message
+
+
+class RateLimit:
+    """A token bucket: `per_second` messages a second, bursts up to one second's worth."""
+
+    def __init__(self, per_second: float) -> None:
+        self.rate, self.tokens, self.stamp = per_second, per_second, time.monotonic()
+
+    def allow(self) -> bool:
+        now = time.monotonic()
+        self.tokens = min(self.rate, self.tokens + (now - self.stamp) * self.rate)
+        self.stamp = now
+        if self.tokens >= 1.0:
+            self.tokens -= 1.0
+            return True
+        return False
+
+
+class StreamConnection:
+    def __init__(self, websocket: WebSocket, engine: Engine) -> None:
+        self.websocket = websocket
+        self.engine = engine
+        self.settings = engine.settings
+        self.outbox = Outbox()
+        self.session: Session | None = None
+        self.binary = False
+        self.pending: tuple[int, np.ndarray, np.ndarray | None, float] | None = None
+        self.predicting: asyncio.Task | None = None
+        self.closed = asyncio.Event()
+        self.send_lock = asyncio.Lock()  # one sender at a time: the send loop, or a closing error
+
+    async def run(self) -> None:
+        sender = asyncio.create_task(self._send_loop())
+        try:
+            await self._receive_loop()
+        except WebSocketDisconnect:
+            pass
+        finally:
+            if self.session is not None:
+                self.engine.sessions.delete(self.session.session_id)  # a closed stream frees its session at once
+            if self.predicting is not None:
+                self.predicting.cancel()
+            sender.cancel()
+
+    async def close(self, code: int, reason: str = "", error: str | None = None) -> None:
+        """Closes once, sending `error` first if given (under the send lock, so it is not interleaved)."""
+        if self.closed.is_set():
+            return
+        self.closed.set()
+        async with self.send_lock:
+            if self.websocket.application_state != WebSocketState.CONNECTED:
+                return
+            try:
+                if error is not None:
+                    await self.websocket.send_text(error)
+                await self.websocket.close(code, reason)
+            except (RuntimeError, WebSocketDisconnect):  # the peer went away meanwhile
+                pass
+
+    async def _send_loop(self) -> None:
+        try:
+            while True:
+                await self.outbox.ready.wait()
+                message = self.outbox.take()
+                if message is None or self.closed.is_set():
+                    continue
+                async with self.send_lock:
+                    if isinstance(message, bytes):
+                        await self.websocket.send_bytes(message)
+                    else:
+                        await self.websocket.send_text(message)
+        except (WebSocketDisconnect, RuntimeError):
+            pass
+
+    async def _control(self, message: str) -> None:
+        """Queues an error or notice; a client that does not read them is closed."""
+        if not self.outbox.put_control(message):
+            await self.close(CLOSE_POLICY, "not reading its messages")
+
+    async def _receive_loop(self) -> None:
+        limit = RateLimit(self.settings.ws_max_messages_per_s)
+        while not self.closed.is_set():
+            message = await self.websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            text, data = message.get("text"), message.get("bytes")
+            size = len(text.encode()) if text is not None else len(data or b"")
+            if size > self.settings.max_body_bytes:
+                await self.close(CLOSE_TOO_BIG, "message too big")
+                return
+            if not limit.allow():
+                METRICS.stream_messages.labels(type="rate_limited").inc()
+                await self._control(error_message(ErrorCode.rate_limited, "too many messages; slow down"))
+                continue
+            if data is not None:
+                if not self.binary or self.session is None:
+                    await self.close(CLOSE_UNSUPPORTED, "binary frames need encoding 'f32' in hello")
+                    return
+                await self._on_binary_pose(data)
+                continue
+            try:
+                body = orjson.loads(text)
+            except orjson.JSONDecodeError:
+                await self.close(CLOSE_INVALID, "not valid JSON")
+                return
+            await self._on_message(body)
+
+    async def _on_message(self, body) -> None:
+        kind = body.get("type") if isinstance(body, dict) else None
+        METRICS.stream_messages.labels(type=kind if kind in MESSAGE_TYPES else "other").inc()
+        try:
+            if kind == "hello":
+                await self._on_hello(body)
+            elif kind == "pose":
+                self._on_pose(body)
+            elif kind == "bye":
+                await self.close(1000, "bye")
+            else:
+                raise ServiceError(ErrorCode.invalid_request, "message type must be 'hello', 'pose' or 'bye'")
+        except (ServiceError, DomainError) as error:
+            failure = _api_error(error)
+            seq = body.get("seq") if isinstance(body, dict) and isinstance(body.get("seq"), int) else None
+            await self._control(error_message(failure.code, failure.message, seq))
+
+    async def _on_hello(self, body: dict) -> None:
+        if self.session is not None:
+            raise ServiceError(ErrorCode.invalid_request, "hello was already received on this connection")
+        offered = body.get("api_key") if isinstance(body.get("api_key"), str) else None
+        if not key_matches(self.settings, offered or offered_key(self.websocket.headers)):
+            await self.close(CLOSE_POLICY, "unauthorized",
+                             error_message(ErrorCode.unauthorized, "a valid API key is required"))
+            return
+        hello = parse_hello(body)
+        fmt = hello.pose_format
+        model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt)
+        self.session = self.engine.sessions.create(model, horizon, fmt, hello.every)
+        self.binary = hello.encoding == "f32"
+        joints = fmt.joints_in(model.card)  # answers come in the layout the poses came in
+        ready = {"type": "ready", "session_id": self.session.session_id, "model": model.card.name,
+                 "horizon": horizon, "fps": model.card.fps, "input_frames": model.card.input_frames,
+                 "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame, "encoding": hello.encoding,
+                 "pose_shape": [joints, 3], "frames_shape": [horizon, joints, 3]}
+        if self.binary:
+            ready["binary"] = LAYOUT
+        self.outbox.put_control(orjson.dumps(ready).decode())
+
+    def _on_pose(self, body: dict) -> None:
+        if self.session is None:
+            raise ServiceError(ErrorCode.invalid_request, "send hello first")
+        seq = body.get("seq")
+        if not isinstance(seq, int) or isinstance(seq, bool):
+            raise ServiceError(ErrorCode.invalid_request, "pose messages need an integer seq")
+        if "joints" not in body:
+            raise ServiceError(ErrorCode.invalid_poses, "pose messages need joints [J][3]")
+        self._accept(self.session, seq, [body["joints"]])
+
+    async def _on_binary_pose(self, data: bytes) -> None:
+        session = self.session
+        seq = None
+        try:
+            seq, pose = decode_pose(data, 3 * session.pose_format.joints_in(session.model.card))
+            self._accept(session, seq, pose)
+        except DomainError as error:
+            failure = ServiceError.from_domain(error)
+            await self._control(error_message(failure.code, failure.message, seq))
+
+    def _accept(self, session: Session, seq: int, poses) -> None:
+        rows, motion = self.engine.poses_in(poses, session.pose_format, session.model)
+        session.append(rows, motion)
+        window = session.window()
+        if window is None or (session.count - session.model.card.input_frames) % session.every:
+            return
+        world = None if session.world is None else session.world.copy()
+        self.pending = (seq, window, world, time.perf_counter())
+        if self.predicting is None or self.predicting.done():
+            self.predicting = asyncio.create_task(self._predict_pending())
+
+    async def _predict_pending(self) -> None:
+        """Predicts the newest due window; windows that arrive meanwhile replace each other."""
+        session = self.session
+        while self.pending is not None:
+            seq, window, world, started = self.pending
+            self.pending = None
+            try:
+                (frames,) = await self.engine.forecast(session.model, session.horizon, session.pose_format,
+                                                       window[None], [world])
+            except DomainError as error:
+                failure = ServiceError.from_domain(error)
+                message = error_message(failure.code, failure.message, seq)
+                if failure.code == ErrorCode.overloaded:
+                    await self.close(CLOSE_TRY_LATER, "overloaded", message)
+                    return
+                self.outbox.put_control(message)
+                continue
+            latency_ms = (time.perf_counter() - started) * 1000
+            METRICS.stream_prediction_seconds.labels(model=session.model.card.name).observe(latency_ms / 1000)
+            if self.binary:
+                message = encode_prediction(seq, latency_ms, frames)
+            else:
+                message = orjson.dumps({"type": "prediction", "seq": seq, "frames": frames,
+                                        "latency_ms": round(latency_ms, 3)},
+                                       option=orjson.OPT_SERIALIZE_NUMPY).decode()
+            self.outbox.put_prediction(message)
