@@ -200,7 +200,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")
     parser.add_argument("--rss-every", type=float, default=1.0)
     parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
-                        help="extra server settings, e.g. MGCN_MAX_WAIT_MS=5")
+                        help="extra server settings, e.g. MGCN_MAX_BATCH=8")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     duration = min(args.duration, 900.0)

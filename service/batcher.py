@@ -24,18 +24,17 @@ class _Pending:
 
 
 class MicroBatcher:
-    """Collects windows for up to `max_wait_ms` or `max_batch` windows, then runs them together.
+    """Continuous batching: a window goes to a free lane at once; batches (up to `max_batch`) form only
+    from what queued while every lane was busy, so a lone stream never waits for company.
 
     One collector task per model; inference runs in `lanes` worker threads, so the event loop
     keeps serving and, with more than one lane, a batch need not wait for the previous one to finish.
     A full queue raises Overloaded at once (load shedding) instead of queueing forever.
     """
 
-    def __init__(self, model: LoadedModel, max_batch: int, max_wait_ms: float, max_queue: int,
-                 lanes: int = 1) -> None:
+    def __init__(self, model: LoadedModel, max_batch: int, max_queue: int, lanes: int = 1) -> None:
         self.model = model
         self.max_batch = max_batch
-        self.max_wait_s = max_wait_ms / 1000.0
         self.max_queue = max_queue
         self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
         self._executor = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix=f"ort-{model.card.name}")
@@ -78,16 +77,8 @@ class MicroBatcher:
         while True:
             await self._free_lanes.acquire()  # collect only when a lane can take the batch at once
             batch = [await self._queue.get()]
-            deadline = loop.time() + self.max_wait_s
-            while len(batch) < self.max_batch:
-                remaining = deadline - loop.time()
-                if self._queue.empty() and remaining <= 0:
-                    break
-                try:
-                    batch.append(self._queue.get_nowait() if not self._queue.empty()
-                                 else await asyncio.wait_for(self._queue.get(), remaining))
-                except asyncio.TimeoutError:
-                    break
+            while len(batch) < self.max_batch and not self._queue.empty():  # what waited meanwhile; no waiting
+                batch.append(self._queue.get_nowait())
             task = loop.create_task(self._infer_and_release(loop, batch))
             self._running.add(task)  # held until done: the loop keeps only weak references to tasks
             task.add_done_callback(self._running.discard)

@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import logging
 import signal
+import socket
 import sys
 import threading
 from collections.abc import Iterator
@@ -18,6 +19,7 @@ from service.api.stream.connection import CLOSE_GOING_AWAY
 from service.app import close_streams, create_app
 from service.registry import ModelLoadError, ModelRegistry
 from service.settings import Settings
+from service.workers import Supervisor, metrics_folder
 
 log = logging.getLogger("service")
 
@@ -53,6 +55,38 @@ class GracefulServer(uvicorn.Server):
         await super().shutdown(sockets)
 
 
+def serve_on(settings: Settings, sockets: list[socket.socket] | None = None) -> None:
+    """One serving process: the models loaded and warmed up once, then uvicorn on `sockets` (a worker's,
+    bound by the parent) or on settings.host:port."""
+    logs.configure(settings.log_level)
+    try:  # fail fast with the file's name, before binding a port, instead of a crash loop with a trace
+        registry = ModelRegistry.load(settings)
+    except ModelLoadError as error:
+        log.error("cannot serve: %s", error)
+        sys.exit(f"mgcn-serve: cannot serve: {error}")
+    app = create_app(settings, registry)
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
+                            ws_max_size=settings.max_body_bytes, ws_per_message_deflate=settings.ws_compression,
+                            timeout_graceful_shutdown=settings.shutdown_timeout_s,
+                            access_log=False, lifespan="on")
+    server = GracefulServer(config, app, sorted(registry.models))
+    server.run(sockets=sockets)  # uvicorn picks uvloop when installed (uvicorn[standard])
+    sys.exit(0 if server.started else 1)
+
+
+def bind(settings: Settings) -> socket.socket:
+    """The listening socket the workers share (the kernel hands each connection to one of them)."""
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((settings.host, settings.port))
+    except OSError as error:
+        sys.exit(f"mgcn-serve: cannot bind {settings.host}:{settings.port}: {error}")
+    sock.set_inheritable(True)
+    return sock
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-serve", description="Serve MGCN motion prediction over HTTP and "
                                      "websocket. Every setting is also an MGCN_ environment variable.")
@@ -60,28 +94,30 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--port", type=int, help="port (default 8000; MGCN_PORT)")
     parser.add_argument("--models", type=Path, help="models folder (default: the bundled models; MGCN_MODELS_DIR)")
     parser.add_argument("--threads", type=int, help="onnxruntime intra-op threads per batch (default 1; MGCN_THREADS)")
+    parser.add_argument("--workers", type=int, help="worker processes on the port (default 1; MGCN_WORKERS); "
+                                                    "more than one needs MGCN_SESSION_STORE=redis://...")
     parser.add_argument("--log-level", choices=["debug", "info", "warning", "error"])
     args = parser.parse_args(argv)
     overrides = {k: v for k, v in {"host": args.host, "port": args.port, "models_dir": args.models,
-                                   "threads": args.threads, "log_level": args.log_level}.items() if v is not None}
+                                   "threads": args.threads, "workers": args.workers,
+                                   "log_level": args.log_level}.items() if v is not None}
     try:
         settings = Settings(**overrides)
     except ValueError as error:
         sys.exit(f"mgcn-serve: invalid settings: {error}")
+    if settings.workers == 1:
+        serve_on(settings)
+        return
+    if settings.session_store == "memory":
+        sys.exit(f"mgcn-serve: {settings.workers} workers cannot share HTTP sessions kept in one process's memory; "
+                 "set MGCN_SESSION_STORE=redis://host:port/db (or run one worker)")
     logs.configure(settings.log_level)
-    try:  # fail fast with the file's name, before binding a port, instead of a crash loop with a trace
-        registry = ModelRegistry.load(settings)
+    try:  # a broken model file stops start-up here, named, instead of a crash loop of workers
+        ModelRegistry.load(settings)
     except ModelLoadError as error:
-        log.error("cannot serve: %s", error)
         sys.exit(f"mgcn-serve: cannot serve: {error}")
-    app = create_app(settings, registry)  # loaded and warmed up once, here
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
-                            ws_max_size=settings.max_body_bytes, ws_per_message_deflate=settings.ws_compression,
-                            timeout_graceful_shutdown=settings.shutdown_timeout_s,
-                            access_log=False, lifespan="on")
-    server = GracefulServer(config, app, sorted(registry.models))
-    server.run()  # uvicorn picks uvloop when installed (uvicorn[standard])
-    sys.exit(0 if server.started else 1)
+    metrics_folder()
+    sys.exit(Supervisor(overrides, settings.workers, bind(settings)).run())
 
 
 if __name__ == "__main__":

@@ -8,8 +8,9 @@ from service.batcher import MicroBatcher
 from service.errors import InvalidPoses
 from service.frames import PoseFormat, from_model_frame, to_model_frame
 from service.metrics import METRICS
+from service.redis_store import RedisSessionStore
 from service.registry import LoadedModel, ModelRegistry
-from service.sessions import SessionStore
+from service.sessions import MemorySessionStore
 from service.settings import Settings
 
 
@@ -20,11 +21,14 @@ class Engine:
         self.settings = settings
         self.registry = registry
         self.batchers = {
-            name: MicroBatcher(model, settings.max_batch, settings.max_wait_ms, settings.max_queue,
-                               settings.inference_lanes)
+            name: MicroBatcher(model, settings.max_batch, settings.max_queue, settings.inference_lanes)
             for name, model in registry.models.items()
         }
-        self.sessions = SessionStore(settings.max_sessions, settings.session_ttl_s)
+        # websocket streams keep their window here, in the process holding the connection; HTTP sessions
+        # live in the configured store (the same one by default)
+        self.streams = MemorySessionStore(settings.max_sessions, settings.session_ttl_s)
+        self.sessions = self.streams if settings.session_store == "memory" else RedisSessionStore(
+            settings.session_store, settings.max_sessions, settings.session_ttl_s)
 
     def start(self) -> None:
         for batcher in self.batchers.values():
@@ -33,6 +37,7 @@ class Engine:
     async def stop(self) -> None:
         for batcher in self.batchers.values():
             await batcher.stop()
+        await self.sessions.shutdown()
 
     def resolve(self, name: str | None, horizon: int | None, fmt: PoseFormat) -> tuple[LoadedModel, int]:
         """The model for a request and the horizon it will answer; the pose format must fit the model."""

@@ -37,6 +37,10 @@ class SessionLimitReached(DomainError):
     pass
 
 
+class SessionStoreUnavailable(DomainError):
+    """The shared session store (Redis) does not answer; stateless predictions and streams still work."""
+
+
 class Overloaded(DomainError):
     """The model's queue is full: the caller should retry later rather than wait without bound."""
 

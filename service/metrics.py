@@ -1,8 +1,19 @@
-"""Prometheus metrics of the service, in one registry that /metrics exposes."""
+"""Prometheus metrics of the service, in one registry that /metrics exposes.
+
+With several workers (PROMETHEUS_MULTIPROC_DIR set before start-up, as mgcn-serve --workers does) every
+worker writes its values to files there and /metrics, on any worker, reports the sum over all of them.
+"""
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+import os
+from pathlib import Path
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client.multiprocess import MultiProcessCollector
+
+if os.environ.get("PROMETHEUS_MULTIPROC_DIR"):  # the metric files go there from the first metric on
+    Path(os.environ["PROMETHEUS_MULTIPROC_DIR"]).mkdir(parents=True, exist_ok=True)
 
 _LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.5, 1.0)
 
@@ -28,10 +39,19 @@ class ServiceMetrics:
         self.predictions = Counter("mgcn_predictions_total", "predictions returned", ["model"],
                                    registry=self.registry)
         self.active_sessions = Gauge("mgcn_active_sessions", "sessions with a sliding window",
-                                     registry=self.registry)
-        self.active_streams = Gauge("mgcn_active_streams", "open websocket streams", registry=self.registry)
+                                     registry=self.registry, multiprocess_mode="max")  # a shared store's count
+        self.active_streams = Gauge("mgcn_active_streams", "open websocket streams", registry=self.registry,
+                                    multiprocess_mode="livesum")
         self.shed = Counter("mgcn_shed_total", "requests refused because the queue was full", ["model"],
                             registry=self.registry)
+
+    def exposition(self) -> bytes:
+        """The Prometheus text of this process, or of every worker in multiprocess mode."""
+        if os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+            registry = CollectorRegistry()
+            MultiProcessCollector(registry)
+            return generate_latest(registry)
+        return generate_latest(self.registry)
 
 
 METRICS = ServiceMetrics()

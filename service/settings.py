@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from pydantic import Field, SecretStr
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 BUNDLED_MODELS = Path(__file__).parent / "models"
@@ -27,12 +27,15 @@ class Settings(BaseSettings):
     threads: int = Field(1, ge=1, description="onnxruntime intra-op threads per batch; cores for the paper preset's "
                                                  "single-stream latency")
     allow_spinning: bool = Field(False, description="onnxruntime thread spinning: lower latency, busier cores")
-    inference_lanes: int = Field(default_factory=usable_cores, ge=1,
-                                 description="batches of one model in flight at once (default: one per usable core, "
-                                             "cpuset included): a batch starts while the previous one still runs")
+    workers: int = Field(1, ge=1, description="worker processes on the port; more than one needs a shared "
+                                               "session store")
+    inference_lanes: int = Field(0, ge=0, description="batches of one model in flight at once per worker; 0: the "
+                                                      "usable cores (cpuset included) / (workers x threads), at least "
+                                                      "1, so the workers do not oversubscribe the cores")
     max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
-    max_wait_ms: float = Field(2.0, ge=0.0, le=100.0, description="longest a window waits for a batch to fill")
     max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")
+    session_store: str = Field("memory", description="where HTTP sessions live: 'memory' (this process) or "
+                                                     "'redis://host:port/db' (shared by workers and replicas)")
     session_ttl_s: float = Field(300.0, gt=0, description="idle sessions are evicted after this")
     max_sessions: int = Field(1000, ge=1)
     max_body_bytes: int = Field(1_000_000, ge=1024, description="largest HTTP body or websocket message")
@@ -44,3 +47,16 @@ class Settings(BaseSettings):
     api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="grace for in-flight work on SIGTERM")
+
+    @field_validator("session_store")
+    @classmethod
+    def _memory_or_redis(cls, value: str) -> str:
+        if value != "memory" and not value.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError("MGCN_SESSION_STORE is 'memory' or a Redis URL, e.g. redis://127.0.0.1:6379/0")
+        return value
+
+    @model_validator(mode="after")
+    def _default_lanes(self) -> "Settings":
+        if self.inference_lanes == 0:
+            self.inference_lanes = max(1, usable_cores() // (self.workers * self.threads))
+        return self

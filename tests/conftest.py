@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -12,6 +13,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
+import redis
 from fastapi.testclient import TestClient
 
 from model.data import default_data_root
@@ -123,3 +125,38 @@ def metric_value(text: str, name: str, **labels: str) -> float:
 
     return sum(sample.value for family in text_string_to_metric_families(text) for sample in family.samples
                if sample.name == name and labels.items() <= sample.labels.items())
+
+
+class RedisProcess:
+    """redis-server on a free loopback port, without persistence; stop() and start() keep the port."""
+
+    def __init__(self, binary: str) -> None:
+        self.binary, self.port, self.process = binary, free_port(), None
+        self.url = f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        self.process = subprocess.Popen([self.binary, "--port", str(self.port), "--bind", "127.0.0.1", "--save", "",
+                                         "--appendonly", "no"], stdout=subprocess.DEVNULL)
+        client, deadline = redis.Redis(port=self.port), time.monotonic() + 10
+        while time.monotonic() < deadline:
+            try:
+                client.flushall()
+                return
+            except redis.ConnectionError:
+                time.sleep(0.05)
+        raise RuntimeError("redis-server did not start")
+
+    def stop(self) -> None:
+        self.process.terminate()
+        self.process.wait(timeout=10)
+
+
+@pytest.fixture
+def redis_server():
+    binary = shutil.which("redis-server")
+    if binary is None:
+        pytest.skip("redis-server is not installed (Debian: apt install redis-server; .ci/run installs it)")
+    server = RedisProcess(binary)
+    server.start()
+    yield server
+    server.stop()

@@ -32,6 +32,7 @@ class ErrorCode(str, Enum):
     overloaded = "overloaded"
     session_limit_reached = "session_limit_reached"
     not_ready = "not_ready"
+    session_store_unavailable = "session_store_unavailable"
     inference_failed = "inference_failed"
     internal_error = "internal_error"
 
@@ -41,10 +42,11 @@ STATUS = {
     ErrorCode.unknown_model: 404, ErrorCode.unknown_session: 404, ErrorCode.not_found: 404,
     ErrorCode.method_not_allowed: 405, ErrorCode.payload_too_large: 413, ErrorCode.unauthorized: 401,
     ErrorCode.rate_limited: 429, ErrorCode.overloaded: 429, ErrorCode.session_limit_reached: 429,
-    ErrorCode.not_ready: 503, ErrorCode.inference_failed: 500, ErrorCode.internal_error: 500,
+    ErrorCode.not_ready: 503, ErrorCode.session_store_unavailable: 503, ErrorCode.inference_failed: 500,
+    ErrorCode.internal_error: 500,
 }
 RETRY_AFTER_S = {ErrorCode.overloaded: 1, ErrorCode.session_limit_reached: 5, ErrorCode.not_ready: 1,
-                 ErrorCode.rate_limited: 1}
+                 ErrorCode.rate_limited: 1, ErrorCode.session_store_unavailable: 1}
 
 
 DOMAIN_CODES: dict[type[domain.DomainError], ErrorCode] = {
@@ -52,6 +54,7 @@ DOMAIN_CODES: dict[type[domain.DomainError], ErrorCode] = {
     domain.InvalidPoses: ErrorCode.invalid_poses, domain.UnknownSession: ErrorCode.unknown_session,
     domain.SessionLimitReached: ErrorCode.session_limit_reached, domain.Overloaded: ErrorCode.overloaded,
     domain.InferenceFailed: ErrorCode.inference_failed,
+    domain.SessionStoreUnavailable: ErrorCode.session_store_unavailable,
 }
 
 

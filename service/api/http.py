@@ -19,7 +19,7 @@ from service.api.schemas import (
 from service.errors import UnknownSession
 from service.frames import PoseFormat
 from service.registry import LoadedModel
-from service.sessions import Session
+from service.sessions import SessionView
 
 
 def _format(body) -> PoseFormat:
@@ -81,20 +81,19 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     return json_response(_prediction_body(model, horizon, body.units, started, predictions=frames))
 
 
-def _session_info(session: Session, ttl_s: float) -> dict:
-    fmt = session.pose_format
-    return {"session_id": session.session_id, "model": session.model.card.name, "horizon": session.horizon,
-            "buffered": session.buffered, "received": session.count, "ttl_s": ttl_s, "units": fmt.units,
-            "layout": fmt.layout, "frame": fmt.frame}
+def _session_info(view: SessionView, ttl_s: float) -> dict:
+    meta, fmt = view.meta, view.meta.pose_format
+    return {"session_id": meta.session_id, "model": meta.model, "horizon": meta.horizon, "buffered": view.buffered,
+            "received": view.count, "ttl_s": ttl_s, "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame}
 
 
 @api.post("/sessions", response_model=SessionCreated, status_code=201)
-def create_session(body: SessionCreate, engine: EngineDep) -> Response:
+async def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
     fmt = _format(body)
     model, horizon = engine.resolve(body.model, body.horizon, fmt)
-    session = engine.sessions.create(model, horizon, fmt)
-    return json_response({"session_id": session.session_id, "ttl_s": engine.settings.session_ttl_s,
+    view = await engine.sessions.create(model, horizon, fmt)
+    return json_response({"session_id": view.meta.session_id, "ttl_s": engine.settings.session_ttl_s,
                           "model": model.card.name, "horizon": horizon}, 201)
 
 
@@ -102,27 +101,26 @@ def create_session(body: SessionCreate, engine: EngineDep) -> Response:
 async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -> Response:
     """Appends poses; once 10 are buffered, answers the prediction from the latest 10."""
     started = time.perf_counter()
-    session = engine.sessions.require(session_id)
     if len(body.poses) > engine.settings.max_frames_per_message:
         raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_frames_per_message} poses a message")
-    fmt, model = session.pose_format, session.model
-    rows, motion = engine.poses_in(body.poses, fmt, model)
-    session.append(rows, motion)
-    window, world = session.window(), session.world
+    meta = await engine.sessions.meta(session_id)
+    model, fmt = engine.registry.resolve(meta.model, meta.horizon), meta.pose_format
+    rows, motion = engine.poses_in(body.poses, fmt, model)  # bad poses change nothing: checked before the append
+    view = await engine.sessions.append(session_id, rows, motion)
     prediction = None
-    if window is not None:
-        (frames,) = await engine.forecast(model, session.horizon, fmt, window[None], [world])
-        prediction = _prediction_body(model, session.horizon, fmt.units, started, frames=frames)
-    return json_response({"buffered": session.buffered, "prediction": prediction})
+    if view.window is not None:
+        (frames,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world])
+        prediction = _prediction_body(model, meta.horizon, fmt.units, started, frames=frames)
+    return json_response({"buffered": view.buffered, "prediction": prediction})
 
 
 @api.get("/sessions/{session_id}", response_model=SessionInfo)
-def get_session(session_id: str, engine: EngineDep) -> Response:
-    return json_response(_session_info(engine.sessions.require(session_id), engine.settings.session_ttl_s))
+async def get_session(session_id: str, engine: EngineDep) -> Response:
+    return json_response(_session_info(await engine.sessions.get(session_id), engine.settings.session_ttl_s))
 
 
 @api.delete("/sessions/{session_id}", status_code=204)
-def delete_session(session_id: str, engine: EngineDep) -> Response:
-    if not engine.sessions.delete(session_id):
+async def delete_session(session_id: str, engine: EngineDep) -> Response:
+    if not await engine.sessions.delete(session_id):
         raise UnknownSession()
     return Response(status_code=204)

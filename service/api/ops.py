@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from fastapi import APIRouter
-from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from prometheus_client import CONTENT_TYPE_LATEST
 from starlette.responses import Response
 
 from service.api.deps import EngineDep, MaybeEngineDep
 from service.api.responses import json_response
 from service.api.schemas import Health
+from service.errors import SessionStoreUnavailable
 from service.metrics import METRICS
 
 health = APIRouter()
@@ -22,14 +23,19 @@ def healthz() -> Response:
 
 
 @health.get("/readyz", response_model=Health, responses={503: {"description": "not ready"}})
-def readyz(engine: MaybeEngineDep) -> Response:
-    """Ready: every model loaded and warmed up."""
+async def readyz(engine: MaybeEngineDep) -> Response:
+    """Ready: every model loaded and warmed up. With the session store unreachable the service stays in
+    rotation (stateless predictions and streams still work) and says why: status "degraded"."""
     if engine is None:
         return json_response({"status": "not ready", "detail": "starting"}, 503)
-    return json_response({"status": "ready"})
+    problem = await engine.sessions.problem()
+    return json_response({"status": "degraded", "detail": problem} if problem else {"status": "ready"})
 
 
 @metrics.get("/metrics", include_in_schema=False)
-def prometheus(engine: EngineDep) -> Response:
-    METRICS.active_sessions.set(len(engine.sessions))
-    return Response(generate_latest(METRICS.registry), media_type=CONTENT_TYPE_LATEST)
+async def prometheus(engine: EngineDep) -> Response:
+    try:
+        METRICS.active_sessions.set(await engine.sessions.count())
+    except SessionStoreUnavailable:  # the gauge keeps its last value; the store's state shows in /readyz
+        pass
+    return Response(METRICS.exposition(), media_type=CONTENT_TYPE_LATEST)

@@ -36,7 +36,7 @@ async def predict_each(batcher: MicroBatcher, inputs: np.ndarray) -> np.ndarray:
 @pytest.mark.parametrize("lanes", [1, 2])
 def test_concurrent_callers_each_get_the_prediction_of_their_own_window(registry, lanes):
     model, inputs = windows(registry, 40)
-    batcher = MicroBatcher(model, max_batch=8, max_wait_ms=1.0, max_queue=256, lanes=lanes)
+    batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=lanes)
     answers = asyncio.run(predict_each(batcher, inputs))
     np.testing.assert_allclose(answers, model.predict(inputs), atol=1e-3)
 
@@ -60,16 +60,46 @@ def test_lanes_bound_how_many_batches_run_at_once(registry, monkeypatch, lanes):
 
     monkeypatch.setattr(LoadedModel, "predict", counted)
     model, inputs = windows(registry, 12)
-    batcher = MicroBatcher(model, max_batch=2, max_wait_ms=0.0, max_queue=256, lanes=lanes)
+    batcher = MicroBatcher(model, max_batch=2, max_queue=256, lanes=lanes)
     asyncio.run(predict_each(batcher, inputs))
     assert most[0] == lanes
+
+
+def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_are_busy(registry, monkeypatch):
+    real_predict = LoadedModel.predict
+    sizes: list[int] = []
+
+    def slow(self, batch):
+        sizes.append(len(batch))
+        time.sleep(0.05)
+        return real_predict(self, batch)
+
+    monkeypatch.setattr(LoadedModel, "predict", slow)
+    model, inputs = windows(registry, 9)
+
+    async def scenario() -> float:
+        batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
+        batcher.start()
+        try:
+            started = time.perf_counter()
+            await batcher.predict(inputs[:1])  # idle lane: no wait for a batch to fill
+            alone = time.perf_counter() - started
+            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
+            await asyncio.sleep(0.01)  # the lane is busy now: these queue and go together
+            await asyncio.gather(first, *(batcher.predict(w[None]) for w in inputs[1:]))
+        finally:
+            await batcher.stop()
+        return alone
+
+    alone = asyncio.run(scenario())
+    assert alone < 0.05 + 0.02 and sizes == [1, 1, 8]
 
 
 def test_stop_answers_everything_already_queued(registry):
     model, inputs = windows(registry, 6)
 
     async def scenario() -> list[np.ndarray]:
-        batcher = MicroBatcher(model, max_batch=2, max_wait_ms=5.0, max_queue=256, lanes=2)
+        batcher = MicroBatcher(model, max_batch=2, max_queue=256, lanes=2)
         batcher.start()
         calls = [asyncio.ensure_future(batcher.predict(window[None])) for window in inputs]
         await asyncio.sleep(0)  # queued, not yet answered

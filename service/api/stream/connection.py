@@ -97,7 +97,7 @@ class StreamConnection:
             pass
         finally:
             if self.session is not None:
-                self.engine.sessions.delete(self.session.session_id)  # a closed stream frees its session at once
+                self.engine.streams.close(self.session.session_id)  # a closed stream frees its session at once
             if self.predicting is not None:
                 self.predicting.cancel()
             sender.cancel()
@@ -193,7 +193,7 @@ class StreamConnection:
         hello = parse_hello(body)
         fmt = hello.pose_format
         model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt)
-        self.session = self.engine.sessions.create(model, horizon, fmt, hello.every)
+        self.session = self.engine.streams.open(model, horizon, fmt, hello.every)
         self.binary = hello.encoding == "f32"
         joints = fmt.joints_in(model.card)  # answers come in the layout the poses came in
         ready = {"type": "ready", "session_id": self.session.session_id, "model": model.card.name,

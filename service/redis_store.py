@@ -1,0 +1,161 @@
+"""HTTP sessions in Redis, shared by every worker and replica: one atomic script per create and per append.
+
+Each session is a hash (its options, pose count, window as float32 bytes, world motion as float64 bytes)
+that expires through Redis' own expiry; a sorted set of session ids scored by expiry time enforces the
+session limit across replicas. The library (redis.asyncio) speaks the protocol; scripts run by EVALSHA.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import redis.asyncio as redis
+from redis.exceptions import RedisError
+
+from service.errors import SessionLimitReached, SessionStoreUnavailable, UnknownSession
+from service.frames import PoseFormat
+from service.registry import LoadedModel
+from service.sessions import WORLD_ROWS, SessionMeta, SessionView, new_session_id
+
+KEY_PREFIX = "mgcn:{sessions}"  # one hash slot: the scripts touch the index and a session together
+WORLD_ROW_BYTES = 4 * 8  # root x, y, z, heading as float64
+META_CACHE = 10_000  # sessions whose (immutable) options this process remembers
+
+_NOW_MS = "local t = redis.call('TIME') local now = tonumber(t[1]) * 1000 + math.floor(tonumber(t[2]) / 1000)"
+CREATE = _NOW_MS + """
+redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', now)
+if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 0 end
+redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[3])
+redis.call('HSET', KEYS[2], 'model', ARGV[4], 'horizon', ARGV[5], 'units', ARGV[6], 'layout', ARGV[7],
+           'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'count', 0,
+           'window', '', 'world', '')
+redis.call('PEXPIRE', KEYS[2], ARGV[2])
+return 1
+"""
+APPEND = _NOW_MS + """
+local h = redis.call('HMGET', KEYS[2], 'window', 'world', 'count', 'frames', 'row_bytes')
+if not h[3] then return false end
+local keep = tonumber(h[4]) * tonumber(h[5])
+local window = h[1] .. ARGV[3]
+if #window > keep then window = string.sub(window, #window - keep + 1) end
+local world = h[2] .. ARGV[5]
+local world_keep = tonumber(ARGV[6])
+if #world > world_keep then world = string.sub(world, #world - world_keep + 1) end
+local count = tonumber(h[3]) + tonumber(ARGV[4])
+redis.call('HSET', KEYS[2], 'window', window, 'world', world, 'count', count)
+redis.call('PEXPIRE', KEYS[2], ARGV[2])
+redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[1])
+return {window, world, count, h[4]}
+"""
+COUNT = _NOW_MS + """
+redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', now)
+return redis.call('ZCARD', KEYS[1])
+"""
+
+
+def _unavailable(error: RedisError) -> SessionStoreUnavailable:
+    return SessionStoreUnavailable(f"the session store is unreachable ({type(error).__name__}); retry shortly")
+
+
+class RedisSessionStore:
+    def __init__(self, url: str, max_sessions: int, ttl_s: float, timeout_s: float = 0.5) -> None:
+        self.max_sessions, self.ttl_ms = max_sessions, int(ttl_s * 1000)
+        self.client = redis.Redis.from_url(url, socket_timeout=timeout_s, socket_connect_timeout=timeout_s)
+        self._create = self.client.register_script(CREATE)
+        self._append = self.client.register_script(APPEND)
+        self._count = self.client.register_script(COUNT)
+        self._index = f"{KEY_PREFIX}:index"
+        self._meta: OrderedDict[str, SessionMeta] = OrderedDict()
+
+    def _key(self, session_id: str) -> str:
+        return f"{KEY_PREFIX}:{session_id}"
+
+    def _remember(self, meta: SessionMeta) -> None:
+        self._meta[meta.session_id] = meta
+        self._meta.move_to_end(meta.session_id)
+        while len(self._meta) > META_CACHE:
+            self._meta.popitem(last=False)
+
+    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat) -> SessionView:
+        card, session_id = model.card, new_session_id()
+        arguments = [self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
+                     pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * 3 * card.joints]
+        try:
+            created = await self._create(keys=[self._index, self._key(session_id)], args=arguments)
+        except RedisError as error:
+            raise _unavailable(error) from None
+        if not created:
+            raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
+        meta = SessionMeta(session_id, card.name, horizon, pose_format, 1)
+        self._remember(meta)
+        return SessionView(meta, 0, card.input_frames, None, None)
+
+    async def meta(self, session_id: str) -> SessionMeta:
+        meta = self._meta.get(session_id)
+        if meta is None:
+            meta = (await self._fields(session_id))[0]
+            self._remember(meta)
+        return meta
+
+    async def append(self, session_id: str, rows: np.ndarray, motion: np.ndarray | None) -> SessionView:
+        meta = await self.meta(session_id)
+        world = b"" if motion is None else np.ascontiguousarray(motion, "<f8").tobytes()
+        arguments = [session_id, self.ttl_ms, np.ascontiguousarray(rows, "<f4").tobytes(), len(rows), world,
+                     WORLD_ROWS * WORLD_ROW_BYTES]
+        try:
+            reply = await self._append(keys=[self._index, self._key(session_id)], args=arguments)
+        except RedisError as error:
+            raise _unavailable(error) from None
+        if reply is None:
+            self._meta.pop(session_id, None)
+            raise UnknownSession()
+        window, world_bytes, count, frames = reply
+        return self._view(meta, window, world_bytes, int(count), int(frames))
+
+    async def get(self, session_id: str) -> SessionView:
+        meta, fields = await self._fields(session_id)
+        return self._view(meta, fields[b"window"], fields[b"world"], int(fields[b"count"]), int(fields[b"frames"]))
+
+    async def delete(self, session_id: str) -> bool:
+        self._meta.pop(session_id, None)
+        try:
+            async with self.client.pipeline(transaction=True) as pipe:
+                deleted, _ = await pipe.delete(self._key(session_id)).zrem(self._index, session_id).execute()
+        except RedisError as error:
+            raise _unavailable(error) from None
+        return bool(deleted)
+
+    async def count(self) -> int:
+        try:
+            return int(await self._count(keys=[self._index]))
+        except RedisError as error:
+            raise _unavailable(error) from None
+
+    async def problem(self) -> str | None:
+        try:
+            await self.client.ping()
+        except RedisError as error:
+            return f"session store unreachable: {type(error).__name__}: {error}"
+        return None
+
+    async def shutdown(self) -> None:
+        await self.client.aclose()
+
+    async def _fields(self, session_id: str) -> tuple[SessionMeta, dict[bytes, bytes]]:
+        try:
+            fields = await self.client.hgetall(self._key(session_id))
+        except RedisError as error:
+            raise _unavailable(error) from None
+        if not fields:
+            raise UnknownSession()
+        fmt = PoseFormat(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
+                         frame=fields[b"frame"].decode())
+        meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]))
+        return meta, fields
+
+    @staticmethod
+    def _view(meta: SessionMeta, window: bytes, world: bytes, count: int, frames: int) -> SessionView:
+        full = np.frombuffer(window, "<f4").reshape(frames, -1).copy() if count >= frames else None
+        motion = np.frombuffer(world, "<f8").reshape(-1, 4).copy() if world else None
+        return SessionView(meta, count, frames, full, motion)

@@ -1,0 +1,60 @@
+"""mgcn-serve --workers: several processes on one port sharing sessions through a real Redis, metrics summed
+over the workers, a refusal without a shared store, and a clean drain on SIGTERM."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import subprocess
+import sys
+
+import httpx
+import numpy as np
+import websockets
+
+from tests.conftest import free_port, metric_value, walking_poses
+
+
+def test_more_than_one_worker_needs_a_shared_session_store():
+    result = subprocess.run([sys.executable, "-m", "service.cli", "--workers", "2", "--port", str(free_port())],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode != 0 and "MGCN_SESSION_STORE" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_two_workers_share_sessions_and_metrics_and_drain_on_sigterm(start_server, redis_server, registry,
+                                                                        tmp_path):
+    metrics_dir = tmp_path / "metrics"
+    process, base, port = start_server(MGCN_WORKERS="2", MGCN_SESSION_STORE=redis_server.url,
+                                       PROMETHEUS_MULTIPROC_DIR=str(metrics_dir))
+    poses = walking_poses()
+    reference = registry.models["h36m-small-t10"].predict(poses.reshape(1, 10, -1).astype(np.float32))[0]
+    session_id = httpx.post(f"{base}/v1/sessions", json={"horizon": 10}).json()["session_id"]
+    for pose in poses[:-1]:  # a new connection each time: the kernel spreads them over the workers
+        assert httpx.post(f"{base}/v1/sessions/{session_id}/poses", json={"poses": [pose.tolist()]}).status_code == 200
+    answer = httpx.post(f"{base}/v1/sessions/{session_id}/poses", json={"poses": [poses[-1].tolist()]}).json()
+    np.testing.assert_allclose(np.array(answer["prediction"]["frames"]).reshape(10, -1), reference, atol=1e-3)
+    for _ in range(20):
+        httpx.get(f"{base}/v1/models")
+    served_by = {path.stem.rsplit("_", 1)[1] for path in metrics_dir.glob("counter_*.db")}
+    assert len(served_by) == 2  # both workers answered requests
+    text = httpx.get(f"{base}/metrics").text  # any worker reports every worker's counts
+    assert metric_value(text, "mgcn_requests_total", route="/v1/sessions/{session_id}/poses", status="200") == 10
+    assert metric_value(text, "mgcn_requests_total", route="/v1/models", status="200") >= 20
+
+    async def stream_then_terminate() -> int:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
+            await ws.send(json.dumps({"type": "hello", "horizon": 10}))
+            assert json.loads(await ws.recv())["type"] == "ready"
+            for seq, pose in enumerate(poses):
+                await ws.send(json.dumps({"type": "pose", "seq": seq, "joints": pose.tolist()}))
+            assert json.loads(await ws.recv())["type"] == "prediction"
+            process.send_signal(signal.SIGTERM)
+            try:
+                while True:
+                    await asyncio.wait_for(ws.recv(), 10)
+            except websockets.ConnectionClosed as closed:
+                return closed.rcvd.code if closed.rcvd else -1
+
+    assert asyncio.run(stream_then_terminate()) == 1001
+    assert process.wait(timeout=30) == 0
