@@ -160,3 +160,29 @@ def redis_server():
     server.start()
     yield server
     server.stop()
+
+
+def stream_then_sigterm(process: subprocess.Popen, port: int, poses: np.ndarray) -> int:
+    """Streams poses until a prediction arrives, sends the server SIGTERM, and returns the close code seen."""
+    import asyncio
+    import json
+    import signal
+
+    import websockets
+
+    async def scenario() -> int:
+        async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
+            await ws.send(json.dumps({"type": "hello", "horizon": 10}))
+            assert json.loads(await ws.recv())["type"] == "ready"
+            for seq, pose in enumerate(poses):
+                await ws.send(json.dumps({"type": "pose", "seq": seq, "joints": pose.tolist()}))
+            prediction = json.loads(await ws.recv())
+            assert prediction["type"] == "prediction" and np.array(prediction["frames"]).shape == (10, *poses.shape[1:])
+            process.send_signal(signal.SIGTERM)
+            try:
+                while True:
+                    await asyncio.wait_for(ws.recv(), 10)
+            except websockets.ConnectionClosed as closed:
+                return closed.rcvd.code if closed.rcvd else -1
+
+    return asyncio.run(scenario())

@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import httpx
-import numpy as np
-import websockets
 
-from tests.conftest import free_port
-from tests.conftest import walking_poses
+from tests.conftest import free_port, stream_then_sigterm, walking_poses
 
 
 def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server):
@@ -25,22 +20,7 @@ def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server)
         answer = httpx.post(f"{base}/v1/predict", json={"poses": poses.tolist(), "horizon": horizon}, timeout=10)
         assert answer.status_code == 200 and len(answer.json()["frames"]) == horizon
 
-    async def stream_then_terminate() -> int:
-        async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
-            await ws.send(json.dumps({"type": "hello", "horizon": 10}))
-            assert json.loads(await ws.recv())["type"] == "ready"
-            for seq, pose in enumerate(poses):
-                await ws.send(json.dumps({"type": "pose", "seq": seq, "joints": pose.tolist()}))
-            prediction = json.loads(await ws.recv())
-            assert prediction["type"] == "prediction" and np.array(prediction["frames"]).shape == (10, 22, 3)
-            process.send_signal(signal.SIGTERM)
-            try:
-                while True:
-                    await asyncio.wait_for(ws.recv(), 10)
-            except websockets.ConnectionClosed as closed:
-                return closed.rcvd.code if closed.rcvd else -1
-
-    assert asyncio.run(stream_then_terminate()) == 1001
+    assert stream_then_sigterm(process, port, poses) == 1001
     assert process.wait(timeout=15) == 0
 
 

@@ -3,17 +3,13 @@ over the workers, a refusal without a shared store, and a clean drain on SIGTERM
 
 from __future__ import annotations
 
-import asyncio
-import json
-import signal
 import subprocess
 import sys
 
 import httpx
 import numpy as np
-import websockets
 
-from tests.conftest import free_port, metric_value, walking_poses
+from tests.conftest import free_port, metric_value, stream_then_sigterm, walking_poses
 
 
 def test_more_than_one_worker_needs_a_shared_session_store():
@@ -42,19 +38,5 @@ def test_two_workers_share_sessions_and_metrics_and_drain_on_sigterm(start_serve
     assert metric_value(text, "mgcn_requests_total", route="/v1/sessions/{session_id}/poses", status="200") == 10
     assert metric_value(text, "mgcn_requests_total", route="/v1/models", status="200") >= 20
 
-    async def stream_then_terminate() -> int:
-        async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
-            await ws.send(json.dumps({"type": "hello", "horizon": 10}))
-            assert json.loads(await ws.recv())["type"] == "ready"
-            for seq, pose in enumerate(poses):
-                await ws.send(json.dumps({"type": "pose", "seq": seq, "joints": pose.tolist()}))
-            assert json.loads(await ws.recv())["type"] == "prediction"
-            process.send_signal(signal.SIGTERM)
-            try:
-                while True:
-                    await asyncio.wait_for(ws.recv(), 10)
-            except websockets.ConnectionClosed as closed:
-                return closed.rcvd.code if closed.rcvd else -1
-
-    assert asyncio.run(stream_then_terminate()) == 1001
+    assert stream_then_sigterm(process, port, poses) == 1001
     assert process.wait(timeout=30) == 0
