@@ -4,10 +4,13 @@
     python bench/load.py --sweep 10 20 30 40 50 60 --duration 20 # the largest N with p99 < 40 ms, no errors
     python bench/load.py --sweep 40 50 60 --repeats 5             # the same, judged on the median run
     python bench/load.py --sessions 40 --duration 600 --rss-every 10  # soak
+    python bench/load.py --workers 2 --sweep 60 80 100 --repeats 5  # mgcn-serve --workers 2 (with a Redis)
+    python bench/load.py --balancer --sweep 60 80 100 --repeats 5   # two replicas behind HAProxy (and Redis)
 
-Starts mgcn-serve itself (loopback only), bounded in count and time, and stops by itself. Reports
-end-to-end latency (pose sent -> its prediction received), predictions/s, dropped and late
-predictions, errors, the server's RSS over time and its CPU time per message.
+Starts mgcn-serve itself (loopback only; with --workers N > 1 or --balancer also a redis-server, and HAProxy
+running deploy/haproxy.cfg), bounded in count and time, and stops by itself. Reports end-to-end latency
+(pose sent -> its prediction received), predictions/s, dropped and late predictions, errors, and the RSS and
+CPU time of every serving process together (workers, replicas, balancer, Redis).
 """
 
 from __future__ import annotations
@@ -47,29 +50,88 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(port: int, threads: int | None, extra_env: dict) -> subprocess.Popen:
-    env = {**os.environ, "MGCN_LOG_LEVEL": "warning", "MGCN_MAX_SESSIONS": "10000", **extra_env}
-    if threads is not None:
-        env["MGCN_THREADS"] = str(threads)
-    log = tempfile.TemporaryFile()
-    process = subprocess.Popen([sys.executable, "-m", "service.cli", "--port", str(port)], cwd=ROOT, env=env,
-                               stdout=log, stderr=subprocess.STDOUT)
+def _wait_ready(url: str, what: str, processes: list[subprocess.Popen]) -> None:
     for _ in range(300):
         try:
-            if httpx.get(f"http://127.0.0.1:{port}/readyz", timeout=1).status_code == 200:
-                return process
+            if httpx.get(url, timeout=1).status_code == 200:
+                return
         except httpx.HTTPError:
             time.sleep(0.1)
-    process.kill()
-    raise SystemExit("server did not start")
+    for process in processes:
+        process.kill()
+    raise SystemExit(f"{what} did not start")
 
 
-def process_stats(pid: int) -> tuple[float, float]:
-    """(RSS MiB, user+system CPU seconds) of a process, from /proc."""
-    rss_kb = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-                  if line.startswith("VmRSS"))
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return rss_kb / 1024, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+class Deployment:
+    """What the load goes to: one mgcn-serve (--workers N), or two replicas behind HAProxy; a Redis where
+    sessions must be shared. Every process it starts is measured together."""
+
+    def __init__(self, workers: int, balancer: bool, threads: int | None, extra_env: dict) -> None:
+        self.env = {**os.environ, "MGCN_LOG_LEVEL": "warning", "MGCN_MAX_SESSIONS": "10000", **extra_env}
+        if threads is not None:
+            self.env["MGCN_THREADS"] = str(threads)
+        self.workers, self.balancer = workers, balancer
+        self.processes: list[subprocess.Popen] = []
+
+    def _spawn(self, command: list[str], env: dict) -> subprocess.Popen:
+        process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=tempfile.TemporaryFile(),
+                                   stderr=subprocess.STDOUT)
+        self.processes.append(process)
+        return process
+
+    def start(self) -> int:
+        """Starts everything; the port the load goes to."""
+        if self.workers > 1 or self.balancer:
+            redis_port = free_port()
+            self._spawn(["redis-server", "--port", str(redis_port), "--bind", "127.0.0.1", "--save", "",
+                         "--appendonly", "no"], self.env)
+            time.sleep(0.5)
+            self.env["MGCN_SESSION_STORE"] = f"redis://127.0.0.1:{redis_port}/0"
+        replicas = [free_port() for _ in range(2 if self.balancer else 1)]
+        for port in replicas:
+            self._spawn([sys.executable, "-m", "service.cli", "--port", str(port), "--workers", str(self.workers)],
+                        self.env)
+        for port in replicas:
+            _wait_ready(f"http://127.0.0.1:{port}/readyz", "mgcn-serve", self.processes)
+        if not self.balancer:
+            return replicas[0]
+        port = free_port()
+        env = {**self.env, "MGCN_BALANCER_BIND": f"127.0.0.1:{port}", "MGCN_REPLICA_1": f"127.0.0.1:{replicas[0]}",
+               "MGCN_REPLICA_2": f"127.0.0.1:{replicas[1]}"}
+        self._spawn(["haproxy", "-db", "-f", str(ROOT / "deploy" / "haproxy.cfg")], env)
+        _wait_ready(f"http://127.0.0.1:{port}/readyz", "haproxy", self.processes)
+        time.sleep(2)  # both replicas marked up by their health checks
+        return port
+
+    def pids(self) -> list[int]:
+        """Every serving process now (the supervisor's workers included)."""
+        found, stack = [], [p.pid for p in self.processes]
+        while stack:
+            pid = stack.pop()
+            found.append(pid)
+            for task in Path(f"/proc/{pid}/task").glob("*"):
+                children = task / "children"
+                stack.extend(int(c) for c in (children.read_text().split() if children.exists() else []))
+        return found
+
+    def stop(self) -> None:
+        for process in reversed(self.processes):
+            process.terminate()
+            process.wait(timeout=30)
+
+
+def process_stats(pids: list[int]) -> tuple[float, float]:
+    """(RSS MiB, user+system CPU seconds) summed over processes, from /proc."""
+    rss_kb, ticks = 0, 0
+    for pid in pids:
+        try:
+            rss_kb += next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                           if line.startswith("VmRSS"))
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            ticks += int(fields[11]) + int(fields[12])
+        except (FileNotFoundError, StopIteration):  # a process that ended meanwhile
+            continue
+    return rss_kb / 1024, ticks / os.sysconf("SC_CLK_TCK")
 
 
 async def stream_session(port: int, model: str, joints: int, duration: float, stats: dict, start_at: float) -> None:
@@ -124,17 +186,18 @@ async def http_load(port: int, rate: float, duration: float, stats: dict) -> Non
             await asyncio.sleep(max(0.0, 1 / rate - (time.perf_counter() - started)))
 
 
-async def run_load(port: int, pid: int, sessions: int, duration: float, model: str, joints: int,
+async def run_load(port: int, deployment: Deployment, sessions: int, duration: float, model: str, joints: int,
                    http_rate: float, rss_every: float) -> dict:
     stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
              "http_errors": 0, "rss_mib": []}
-    rss_start, cpu_start = process_stats(pid)
+    pids = deployment.pids()
+    rss_start, cpu_start = process_stats(pids)
     client_cpu_start = _own_cpu_seconds()
     start = time.perf_counter() + 0.5
 
     async def sample_rss() -> None:
         while True:
-            stats["rss_mib"].append(round(process_stats(pid)[0], 1))
+            stats["rss_mib"].append(round(process_stats(pids)[0], 1))
             await asyncio.sleep(rss_every)
 
     sampler = asyncio.create_task(sample_rss())
@@ -144,7 +207,7 @@ async def run_load(port: int, pid: int, sessions: int, duration: float, model: s
         tasks.append(http_load(port, http_rate, duration, stats))
     await asyncio.gather(*tasks)
     sampler.cancel()
-    rss_end, cpu_end = process_stats(pid)
+    rss_end, cpu_end = process_stats(pids)
     client_cpu = _own_cpu_seconds() - client_cpu_start
     for message in sorted(stats.get("error_messages", ()))[:5]:
         print("server said:", message, file=sys.stderr)
@@ -201,25 +264,27 @@ def main() -> None:
     parser.add_argument("--rss-every", type=float, default=1.0)
     parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
                         help="extra server settings, e.g. MGCN_MAX_BATCH=8")
+    parser.add_argument("--workers", type=int, default=1, help="mgcn-serve --workers (more than one: with Redis)")
+    parser.add_argument("--balancer", action="store_true", help="two replicas behind HAProxy (deploy/haproxy.cfg)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     duration = min(args.duration, 900.0)
     joints = 22 if args.model.startswith("h36m") else 25
-    port = free_port()
-    server = start_server(port, args.threads, dict(item.split("=", 1) for item in args.server_env))
+    deployment = Deployment(args.workers, args.balancer, args.threads,
+                            dict(item.split("=", 1) for item in args.server_env))
+    port = deployment.start()
     results = []
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
               "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         for _ in range(max(1, args.repeats)):
             for sessions in args.sweep or [args.sessions]:
-                result = run_event_loop(run_load(port, server.pid, sessions, duration, args.model, joints,
+                result = run_event_loop(run_load(port, deployment, sessions, duration, args.model, joints,
                                                  args.http_rate, args.rss_every))
                 results.append(result)
                 print_row(result)
     finally:
-        server.terminate()
-        server.wait(timeout=30)
+        deployment.stop()
     summary = summarise(results)
     if args.repeats > 1:
         print_summary(summary)
@@ -229,7 +294,8 @@ def main() -> None:
           f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"model": args.model, "runs": results, "summary": summary,
+        args.json.write_text(json.dumps({"model": args.model, "workers": args.workers, "balancer": args.balancer,
+                                         "runs": results, "summary": summary,
                                          "largest_n": max(held) if held else None,
                                          "flop_ceiling_sessions": ceiling}, indent=1))
 

@@ -43,14 +43,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start_process(models_dir: Path = BUNDLED_MODELS, **env: str):
+def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, **env: str):
     """mgcn-serve as a real process on a free loopback port, once ready: (process, base_url, port).
 
     Its log goes to a file: an unread pipe would fill up and block the server mid-test.
     """
     import tempfile
 
-    port = free_port()
+    port = port or free_port()
     log = tempfile.NamedTemporaryFile(prefix="mgcn-serve-", suffix=".log", delete=False)
     process = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "--port", str(port), "--models", str(models_dir)],
@@ -80,8 +80,8 @@ def start_server():
     """A factory of real server processes, all stopped after the test."""
     processes = []
 
-    def start(models_dir: Path = BUNDLED_MODELS, **env: str):
-        started = _start_process(models_dir, **env)
+    def start(models_dir: Path = BUNDLED_MODELS, port: int | None = None, **env: str):
+        started = _start_process(models_dir, port, **env)
         processes.append(started[0])
         return started
 

@@ -1,0 +1,103 @@
+"""One client, the latency it feels: the bare model call, HTTP predict (round trip and what the server reports)
+and a binary websocket stream's round trip, against a real mgcn-serve on loopback, in one run.
+
+    python bench/single_stream.py --requests 2000 --json bench/results/single_stream.json
+
+The server's overhead is its reported latency minus the bare onnxruntime call at batch 1 (the same model,
+session options and thread count as the service).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import statistics
+import struct
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import websockets
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.load import Deployment  # noqa: E402
+from service.registry import ModelRegistry  # noqa: E402
+from service.settings import Settings  # noqa: E402
+
+POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
+
+
+def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> float:
+    model = ModelRegistry.load(Settings()).models[model_name]
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        model.predict(window[None])
+        times.append((time.perf_counter() - started) * 1000)
+    return statistics.median(times)
+
+
+def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
+    """(round trip p50, server-reported latency p50) of POST /v1/predict, keep-alive."""
+    body = {"poses": window.reshape(10, -1, 3).tolist(), "model": model_name, "horizon": 10}
+    round_trips, reported = [], []
+    with httpx.Client(base_url=base, timeout=10) as client:
+        for _ in range(repeats):
+            started = time.perf_counter()
+            answer = client.post("/v1/predict", json=body).json()
+            round_trips.append((time.perf_counter() - started) * 1000)
+            reported.append(answer["latency_ms"])
+    return statistics.median(round_trips), statistics.median(reported)
+
+
+async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int) -> float:
+    """p50 of pose sent -> its prediction received, one binary stream, each pose sent once the last answer is in."""
+    poses = window.reshape(10, -1).astype("<f4")
+    async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
+        await ws.send(json.dumps({"type": "hello", "model": model_name, "horizon": 10, "encoding": "f32"}))
+        json.loads(await ws.recv())
+        for seq in range(9):
+            await ws.send(POSE.pack(seq) + poses[seq].tobytes())
+        times = []
+        for seq in range(9, 9 + repeats):
+            started = time.perf_counter()
+            await ws.send(POSE.pack(seq) + poses[seq % 10].tobytes())
+            message = await ws.recv()
+            times.append((time.perf_counter() - started) * 1000)
+            assert PREDICTION.unpack_from(message)[0] == seq
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default="h36m-small-t10")
+    parser.add_argument("--requests", type=int, default=1000)
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    window = np.random.default_rng(0).normal(scale=300, size=(10, 66)).astype(np.float32)
+    deployment = Deployment(workers=1, balancer=False, threads=None, extra_env={})
+    port = deployment.start()
+    try:
+        http_round_trip, http_reported = http_ms(f"http://127.0.0.1:{port}", args.model, window, args.requests)
+        stream = asyncio.run(stream_ms(port, args.model, window, args.requests))
+    finally:
+        deployment.stop()
+    bare = bare_call_ms(args.model, window, args.requests)
+    result = {"model": args.model, "bare_call_ms": bare, "http_round_trip_ms": http_round_trip,
+              "http_server_reported_ms": http_reported, "server_overhead_ms": http_reported - bare,
+              "stream_round_trip_ms": stream}
+    print(f"| one client, {args.model} | p50 ms |\n|---|---|\n| bare onnxruntime call, batch 1 | {bare:.3f} |\n"
+          f"| HTTP predict, round trip | {http_round_trip:.3f} |\n| HTTP predict, latency the server reports | "
+          f"{http_reported:.3f} (overhead {http_reported - bare:.3f}) |\n| websocket stream (binary), round trip | "
+          f"{stream:.3f} |")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
