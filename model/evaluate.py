@@ -16,9 +16,11 @@ from model.skeleton import Skeleton
 from model.windows import INPUT_FRAMES, PROTOCOLS
 
 
-def joint_set_labels(skeleton: Skeleton) -> dict[str, str]:
-    """What "full" and "used" average over, for this skeleton (32 and 22 joints for H3.6M, 38 and 25 for CMU)."""
-    return {"full": f"{skeleton.num_joints}-joint (papers' convention)", "used": f"{skeleton.num_used} used joints"}
+def metric_labels(skeleton: Skeleton) -> dict[str, str]:
+    """What each table reports: MPJPE over the full tree and the used joints (32 and 22 for H3.6M, 38 and 25
+    for CMU), mm; or the Euler-angle MAE, rad."""
+    return {"full": f"{skeleton.num_joints}-joint (papers' convention), mm",
+            "used": f"{skeleton.num_used} used joints, mm", "mae": "Euler-angle MAE (Martinez et al. 2017), rad"}
 
 
 def load_predictor(path: Path) -> tuple[Predictor, dict]:
@@ -72,19 +74,22 @@ def first_frames(predict: Predictor, frames: int) -> Predictor:
 
 
 def markdown(results: dict, title: str, skeleton: Skeleton) -> str:
-    """One table per protocol and joint set: model MPJPE with zero velocity in brackets, mm."""
+    """One table per protocol and metric: the model with zero velocity in brackets."""
     lines = []
     for protocol, table in results.items():
-        for joint_set, label in joint_set_labels(skeleton).items():
-            columns = next(e for e in table.values() if not e.get("missing"))["model"][joint_set].keys()
-            lines += [f"\n**{title}: `{protocol}` windows, {label}, mm (zero velocity in brackets)**\n",
+        first = next(e for e in table.values() if not e.get("missing"))
+        for joint_set in first["model"]:
+            label = metric_labels(skeleton)[joint_set]
+            columns = first["model"][joint_set].keys()
+            lines += [f"\n**{title}: `{protocol}` windows, {label} (zero velocity in brackets)**\n",
                       "| action | " + " | ".join(f"{ms} ms" for ms in columns) + " |",
                       "|---|" + "---|" * len(columns)]
             for action, entry in table.items():
                 if entry.get("missing"):
                     lines.append(f"| {action} | " + " | ".join("no file here" for _ in columns) + " |")
                     continue
-                cells = [f"{entry['model'][joint_set][ms]:.1f} ({entry['zero_velocity'][joint_set][ms]:.1f})"
+                digits = 3 if joint_set == "mae" else 1
+                cells = [f"{entry['model'][joint_set][ms]:.{digits}f} ({entry['zero_velocity'][joint_set][ms]:.{digits}f})"
                          for ms in columns]
                 name = f"**{action}**" if action == "average" else action
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
@@ -144,6 +149,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="frames to score: for zero velocity, or a 25-frame model's first 10")
     parser.add_argument("--protocols", nargs="+", choices=PROTOCOLS,
                         help="default: the dataset's (h36m: srnn8 256; cmu: cmu, the official CMU rule)")
+    parser.add_argument("--representation", choices=["positions", "expmap"], default="positions",
+                        help="zero velocity only: 'expmap' scores joint angles by Euler MAE (rad), as Table I")
     parser.add_argument("--data-root", type=Path, default=None)
     parser.add_argument("--json", type=Path, help="write the full results here")
     parser.add_argument("--figure", type=Path, help="write a PNG of a few predicted windows here")
@@ -169,13 +176,18 @@ def main(argv: list[str] | None = None) -> None:
             parser.error("without a model, give --dataset and --horizon for the zero-velocity baseline")
         dataset, horizon, about = args.dataset, args.horizon, {"model": "zero velocity"}
         predict = None
+    if args.representation != "positions" and predict is not None:
+        parser.error("--representation applies to the zero-velocity baseline; the shipped models predict positions")
     spec = get_dataset(dataset)
     root = args.data_root or default_data_root()
-    sequences = load_sequences(spec, [args.folder], root) if args.folder else load_split(spec, "val", root)
+    representation = args.representation
+    sequences = (load_sequences(spec, [args.folder], root, representation=representation) if args.folder
+                 else load_split(spec, "val", root, representation=representation))
     if not sequences:
         sys.exit(f"no {dataset} files found in {args.folder or 'the validation split'} under {root}")
     results = evaluate(predict or (lambda observed: zero_velocity(observed, horizon)), spec, sequences, horizon,
-                       tuple(args.protocols or spec.test_protocols), about.get("observed_frames", INPUT_FRAMES))
+                       tuple(args.protocols or spec.test_protocols), about.get("observed_frames", INPUT_FRAMES),
+                       representation)
     print(markdown(results, f"{about['model']} on {dataset} {args.folder or 'val'}, horizon {horizon}", spec.skeleton))
     if args.json:
         args.json.write_text(json.dumps({"about": about, "folder": args.folder, "results": results}, indent=1))

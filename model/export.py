@@ -167,7 +167,7 @@ def _parity_windows(spec: DatasetSpec, sequences: list[Sequence] | None) -> np.n
     """Real validation windows where the data is present, else synthetic moving poses."""
     used = list(spec.skeleton.used_joints)
     if sequences is not None:
-        windows = [s.positions[i:i + INPUT_FRAMES, used] for s in sequences[:8] for i in (0, len(s.positions) // 2)]
+        windows = [s.frames[i:i + INPUT_FRAMES, used] for s in sequences[:8] for i in (0, len(s.frames) // 2)]
         return np.stack(windows).reshape(len(windows), INPUT_FRAMES, -1)
     rng = np.random.default_rng(0)
     base = rng.normal(scale=300, size=(16, 1, 3 * len(used)))

@@ -1,9 +1,11 @@
-"""Mean per-joint position error, over the used joints and in the papers' 32-joint convention."""
+"""Mean per-joint position error, over the used joints and in the papers' 32-joint convention; and the
+joint-angle MAE in Euler angles as the literature computes it."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from model.rotations import expmap_rows_to_euler
 from model.skeleton import Skeleton
 
 HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
@@ -36,3 +38,15 @@ def mpjpe_tables(predicted_used: np.ndarray, target_full: np.ndarray, skeleton: 
         "used": mpjpe_per_frame(predicted_used, target_used),
         "full": mpjpe_per_frame(complete_pose(predicted_used, target_full, skeleton), target_full),
     }
+
+
+def euler_mae_per_frame(predicted_expmap: np.ndarray, target_expmap: np.ndarray) -> np.ndarray:
+    """(windows, frames, values) exp-map rows -> (frames,) MAE in radians, as Martinez et al. (2017) and LTD:
+    every rotation to Euler angles, the global dims (0:6) zeroed, the dims a window's true future moves in
+    (std > 1e-4) kept, the Euclidean norm over them per frame, the mean over windows."""
+    predicted = expmap_rows_to_euler(np.asarray(predicted_expmap, np.float64))
+    target = expmap_rows_to_euler(np.asarray(target_expmap, np.float64))
+    predicted[..., :6] = 0.0
+    target[..., :6] = 0.0
+    moving = target.std(axis=1, keepdims=True) > 1e-4
+    return np.sqrt((((predicted - target) * moving) ** 2).sum(axis=-1)).mean(axis=0)

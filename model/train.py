@@ -88,7 +88,7 @@ def _parse_override(text: str) -> tuple[str, object]:
 
 def _stack_used(sequences, used: list[int]) -> tuple[torch.Tensor, list[int]]:
     """All sequences' used joints as one (frames, J*3) tensor, plus each sequence's first row."""
-    parts = [s.positions[:, used].reshape(len(s.positions), -1) for s in sequences]
+    parts = [s.frames[:, used].reshape(len(s.frames), -1) for s in sequences]
     offsets = np.cumsum([0] + [len(p) for p in parts[:-1]]).tolist()
     return torch.from_numpy(np.concatenate(parts)), offsets
 

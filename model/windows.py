@@ -23,7 +23,7 @@ def training_windows(sequences: list[Sequence], length: int, stride: int = 1) ->
     pairs = [
         (i, start)
         for i, sequence in enumerate(sequences)
-        for start in range(0, len(sequence.positions) - length + 1, stride)
+        for start in range(0, len(sequence.frames) - length + 1, stride)
     ]
     return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 
@@ -67,7 +67,7 @@ def protocol_windows(sequences: list[Sequence], action: str, protocol: str, leng
     `lead` frames of extra history start each window earlier, so that a model that observes more frames
     is scored on exactly the same future frames.
     """
-    recordings = sorted((s.subaction, s.positions) for s in sequences if s.action == action)
+    recordings = sorted((s.subaction, s.frames) for s in sequences if s.action == action)
     if not recordings:
         return np.zeros((0, lead + length, 0, 3), np.float32)
     if protocol == "all":

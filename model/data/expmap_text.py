@@ -35,6 +35,18 @@ def rows_to_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = 2)
     return forward_kinematics(rows, skeleton).astype(np.float32)
 
 
+def rows_to_angles(rows: np.ndarray, frame_step: int = 2) -> np.ndarray:
+    """50 -> 25 fps, global translation and rotation zeroed: (frames, values / 3, 3) exp-map triplets."""
+    rows = rows[::frame_step].copy()
+    rows[:, :6] = 0.0
+    return rows.reshape(len(rows), -1, 3)
+
+
+def load_angles(path: Path, skeleton: Skeleton) -> np.ndarray:
+    """One exp-map file -> (frames, 1 + joints, 3) float64 exp-map triplets at 25 fps, global motion removed."""
+    return rows_to_angles(read_rows(path, skeleton.values_per_frame))
+
+
 def load_positions(path: Path, skeleton: Skeleton) -> np.ndarray:
     """One exp-map file -> (frames, joints, 3) float32 positions in mm at 25 fps."""
     return rows_to_positions(read_rows(path, skeleton.values_per_frame), skeleton)

@@ -6,10 +6,11 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
-from model.data.expmap_text import load_positions
+from model.data.expmap_text import load_angles, load_positions
 from model.skeleton import CMU, H36M, Skeleton
 
 log = logging.getLogger(__name__)
@@ -62,14 +63,19 @@ DATASETS: dict[str, DatasetSpec] = {
 }
 
 
+Representation = Literal["positions", "expmap"]
+LOADERS = {"positions": load_positions, "expmap": load_angles}
+
+
 @dataclass(frozen=True)
 class Sequence:
-    """One recording: (frames, joints, 3) positions in mm at 25 fps over the full tree."""
+    """One recording at 25 fps over the full tree: (frames, joints, 3) positions in mm, or for the angle
+    representation (frames, 1 + joints, 3) exp-map rows (the root translation, then each joint's rotation)."""
 
     folder: str
     action: str
     subaction: int
-    positions: np.ndarray
+    frames: np.ndarray
 
 
 def get_dataset(name: str) -> DatasetSpec:
@@ -107,11 +113,13 @@ def load_sequences(
     folders: tuple[str, ...] | list[str],
     root: Path | None = None,
     actions: tuple[str, ...] | list[str] | None = None,
+    representation: Representation = "positions",
 ) -> list[Sequence]:
     """Every file of the given folders (subjects, or train/test) and actions; absent ones warned and skipped.
 
     A folder given as an existing path is used as it is, so any subject folder can be evaluated.
     """
+    load = LOADERS[representation]
     root = Path(root) if root is not None else default_data_root()
     sequences = []
     for folder_name in folders:
@@ -124,16 +132,17 @@ def load_sequences(
         for action in actions or spec.actions:
             action_folder = folder / action if spec.name == "cmu" else folder
             for subaction, path in _subaction_files(action_folder, action, spec.subactions).items():
-                sequences.append(Sequence(folder.name, action, subaction, load_positions(path, spec.skeleton)))
+                sequences.append(Sequence(folder.name, action, subaction, load(path, spec.skeleton)))
     return sequences
 
 
 def load_split(spec: DatasetSpec, split: str, root: Path | None = None,
-               actions: tuple[str, ...] | list[str] | None = None) -> list[Sequence]:
+               actions: tuple[str, ...] | list[str] | None = None,
+               representation: Representation = "positions") -> list[Sequence]:
     """A standard split ("train", "val", "test") of a dataset, with held-out files applied."""
     if split not in spec.splits:
         raise ValueError(f"unknown split {split!r}; known: {sorted(spec.splits)}")
-    sequences = load_sequences(spec, spec.splits[split], root, actions)
+    sequences = load_sequences(spec, spec.splits[split], root, actions, representation)
     held_split = spec.holdout_from.get(split)
     if held_split is None and split not in spec.holdout_from.values():
         return sequences

@@ -27,11 +27,11 @@ def test_a_subject_folder_with_a_missing_file_loads_the_rest_and_warns(tmp_path,
     write_motion(subject / "eating_1.txt.gz", 20, 99)
     with caplog.at_level(logging.WARNING):
         sequences = load_sequences(get_dataset("h36m"), ["S5"], tmp_path, actions=["walking", "eating"])
-    assert [(s.action, s.subaction, s.positions.shape) for s in sequences] == [
+    assert [(s.action, s.subaction, s.frames.shape) for s in sequences] == [
         ("walking", 1, (20, 32, 3)), ("walking", 2, (15, 32, 3)), ("eating", 1, (10, 32, 3))]
     assert "eating_2" in caplog.text
-    assert sequences[0].positions.dtype == np.float32
-    np.testing.assert_array_equal(sequences[0].positions[:, 0], 0.0)  # global translation removed
+    assert sequences[0].frames.dtype == np.float32
+    np.testing.assert_array_equal(sequences[0].frames[:, 0], 0.0)  # global translation removed
 
 
 def test_any_folder_path_can_be_evaluated(tmp_path):
@@ -71,7 +71,7 @@ def test_cmu_validation_holds_out_the_last_training_file(tmp_path):
     train = load_split(spec, "train", tmp_path, actions=["walking"])
     val = load_split(spec, "val", tmp_path, actions=["walking"])
     assert [s.subaction for s in train] == [1, 2] and [s.subaction for s in val] == [3]
-    assert train[0].positions.shape == (4, 38, 3)
+    assert train[0].frames.shape == (4, 38, 3)
 
 
 def test_real_training_subjects_load_quickly(data_root):

@@ -36,7 +36,7 @@ def test_mirroring_a_real_pose_keeps_bone_lengths_and_twice_is_identity():
     spec = get_dataset("h36m")
     sequence = load_sequences(spec, ["S1"], actions=["walking"])[0]
     used = list(spec.skeleton.used_joints)
-    batch = torch.from_numpy(sequence.positions[:20, used].reshape(1, 20, -1).copy()).repeat(2, 1, 1)
+    batch = torch.from_numpy(sequence.frames[:20, used].reshape(1, 20, -1).copy()).repeat(2, 1, 1)
     augment = Augmenter(spec.skeleton, Recipe(mirror_probability=1.0))
     generator = torch.Generator().manual_seed(0)
     mirrored = augment(batch, generator)

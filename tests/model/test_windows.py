@@ -129,3 +129,22 @@ def test_mgcn_eval_scores_every_cmu_test_file_by_the_official_rule(tmp_path, cap
     printed = capsys.readouterr().out
     assert "38-joint" in printed and "25 used joints" in printed and "32-joint" not in printed
     assert "| directing_traffic | no file here |" in printed
+
+
+def test_mgcn_eval_reproduces_the_reference_zero_velocity_euler_mae_on_s11(tmp_path):
+    require_data("h36m", "S11")
+    reference = json.loads((REFERENCE / "zero_velocity_mae_S11.json").read_text())
+    out = tmp_path / "mae.json"
+    mgcn_eval(["--dataset", "h36m", "--folder", "S11", "--horizon", "25", "--representation", "expmap",
+               "--protocols", "srnn8", "256", "--json", str(out)])
+    results = json.loads(out.read_text())["results"]
+    differences = {}
+    for protocol in ("srnn8", "256"):
+        for ms, value in reference[protocol]["average"].items():
+            assert abs(results[protocol]["average"]["zero_velocity"]["mae"][ms] - value) < 0.001, (protocol, ms)
+        for action, row in reference[protocol]["rows"].items():
+            for ms, value in row.items():
+                differences[protocol, action, ms] = abs(results[protocol][action]["zero_velocity"]["mae"][ms] - value)
+    # 179 of the 180 per-action values agree to 1e-4; 256/sitting/320 ms differs by 0.011 (open in issue 14: a
+    # window near gimbal lock), so per action the bound is 0.001 for all but that one
+    assert sum(d >= 0.001 for d in differences.values()) <= 1 and max(differences.values()) < 0.02

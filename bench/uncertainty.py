@@ -1,0 +1,115 @@
+"""Which scale makes conformal radii sharp and still calibrated: calibrate on S11 sub-action 1, test on
+sub-action 2 and the reverse, for each scale tried; then calibrate on S11 and test on a training subject.
+
+    python bench/uncertainty.py service/models/h36m-small-t10.onnx --json bench/results/uncertainty_t10.json
+
+Coverage is the fraction of (window, joint) pairs whose true position lies within the radius, per horizon;
+width is the mean radius (mm). Windows start every --stride frames of every S11 recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.calibration import COVERAGES, calibrate, coverage_and_width, joint_errors, make_scale  # noqa: E402
+from model.data import get_dataset, load_sequences  # noqa: E402
+from model.evaluate import load_predictor  # noqa: E402
+from model.metrics import horizon_frames  # noqa: E402
+from model.windows import INPUT_FRAMES  # noqa: E402
+
+SCALES = ([("fixed", 0.0)] + [(kind, floor) for kind in ("speed2", "speed5", "speed9") for floor in (1.0, 3.0, 6.0)]
+          + [("speed5", 12.0), ("sqrt5", 1.0), ("sqrt5", 4.0), ("body5", 1.0), ("body5", 3.0)])
+REPORTED = (0.9, 0.95)
+
+
+def windows_of(sequences, horizon: int, stride: int, used: list[int]) -> dict[int, np.ndarray]:
+    """{sub-action: (windows, 10 + horizon, joints, 3)} over every recording, a window every `stride` frames."""
+    length = INPUT_FRAMES + horizon
+    by_subaction: dict[int, list[np.ndarray]] = {}
+    for sequence in sequences:
+        frames = sequence.frames[:, used]
+        starts = range(0, len(frames) - length + 1, stride)
+        by_subaction.setdefault(sequence.subaction, []).extend(frames[s:s + length] for s in starts)
+    return {sub: np.stack(w) for sub, w in by_subaction.items()}
+
+
+def errors_and_observed(predict, windows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    observed = windows[:, :INPUT_FRAMES]
+    flat = observed.reshape(len(windows), INPUT_FRAMES, -1).astype(np.float32)
+    predicted = np.concatenate([predict(flat[i:i + 512]) for i in range(0, len(flat), 512)])
+    predicted = predicted.reshape(len(windows), horizon, -1, 3)
+    return joint_errors(predicted, windows[:, INPUT_FRAMES:]), observed
+
+
+def study(model: Path, stride: int, other_subject: str) -> dict:
+    predict, about = load_predictor(model)
+    horizon, spec = about["horizon"], get_dataset(about["dataset"])
+    used = list(spec.skeleton.used_joints)
+    halves = {sub: errors_and_observed(predict, w, horizon)
+              for sub, w in windows_of(load_sequences(spec, ["S11"]), horizon, stride, used).items()}
+    other = np.concatenate(list(windows_of(load_sequences(spec, [other_subject]), horizon, stride, used).values()))
+    other_errors, other_observed = errors_and_observed(predict, other, horizon)
+    rows = []
+    for kind, floor in SCALES:
+        scale = make_scale(kind, floor)
+        coverage, width = [], []
+        for calibrate_on, test_on in ((1, 2), (2, 1)):
+            errors, observed = halves[calibrate_on]
+            quantiles = calibrate(errors, scale(observed))
+            test_errors, test_observed = halves[test_on]
+            c, w = coverage_and_width(test_errors, scale(test_observed), quantiles)
+            coverage.append(c)
+            width.append(w)
+        all_errors = np.concatenate([halves[1][0], halves[2][0]])
+        all_observed = np.concatenate([halves[1][1], halves[2][1]])
+        quantiles = calibrate(all_errors, scale(all_observed))
+        cross, _ = coverage_and_width(other_errors, scale(other_observed), quantiles)
+        rows.append({"scale": kind, "floor_mm": floor, "coverage_1_to_2": coverage[0].tolist(),
+                     "coverage_2_to_1": coverage[1].tolist(), "width_mm": np.mean(width, axis=0).tolist(),
+                     "cross_subject_coverage": cross.tolist()})
+    return {"model": about["model"], "horizon": horizon, "stride": stride, "other_subject": other_subject,
+            "windows": {str(s): len(h[0]) for s, h in halves.items()}, "coverages": list(COVERAGES),
+            "frames": horizon_frames(horizon), "rows": rows}
+
+
+def markdown(result: dict) -> str:
+    frames = result["frames"]
+    lines = [f"**{result['model']}**: calibrated on S11 sub-action 1, tested on 2, and the reverse (windows "
+             f"{result['windows']}); then calibrated on S11, tested on {result['other_subject']}. Per horizon: "
+             f"coverage 1->2 / 2->1, mean radius mm\n"]
+    for level in REPORTED:
+        index = result["coverages"].index(level)
+        lines += [f"\nnominal {level}:\n", "| scale | floor mm/frame | " +
+                  " | ".join(f"{ms} ms" for ms in frames) + f" | S11 -> {result['other_subject']}, mean |",
+                  "|---|---|" + "---|" * (len(frames) + 1)]
+        for row in result["rows"]:
+            cells = [f"{row['coverage_1_to_2'][index][i]:.3f} / {row['coverage_2_to_1'][index][i]:.3f}, "
+                     f"{row['width_mm'][index][i]:.0f}" for i in frames.values()]
+            cross = float(np.mean([row["cross_subject_coverage"][index][i] for i in frames.values()]))
+            lines.append(f"| {row['scale']} | {row['floor_mm']:g} | " + " | ".join(cells) + f" | {cross:.3f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("model", type=Path, help="an exported .onnx (or a checkpoint)")
+    parser.add_argument("--stride", type=int, default=5)
+    parser.add_argument("--other-subject", default="S1", help="a training subject, for the cross-subject check")
+    parser.add_argument("--json", type=Path)
+    args = parser.parse_args()
+    result = study(args.model, args.stride, args.other_subject)
+    print(markdown(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()

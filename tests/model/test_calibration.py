@@ -1,0 +1,46 @@
+"""Split conformal radii: the finite-sample-corrected quantile by hand, and coverage on exchangeable data."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from model.calibration import calibrate, conformal_quantile, coverage_and_width, make_scale
+
+
+def test_the_conformal_quantile_by_hand():
+    scores = np.array([5.0, 1.0, 4.0, 2.0, 3.0, 9.0, 7.0, 8.0, 6.0])  # n = 9
+    assert conformal_quantile(scores, 0.5) == 5.0  # ceil(10 * 0.5) = 5th smallest
+    assert conformal_quantile(scores, 0.8) == 8.0  # ceil(10 * 0.8) = 8th, not the plain 80% quantile (7.4)
+    assert conformal_quantile(scores, 0.9) == 9.0  # ceil(10 * 0.9) = 9th = the largest
+    assert conformal_quantile(scores, 0.95) == np.inf  # ceil(9.5) = 10 > n: no finite radius is guaranteed
+    columns = np.stack([scores, 10 * scores], axis=1)
+    np.testing.assert_array_equal(conformal_quantile(columns, 0.5), [5.0, 50.0])  # per column
+
+
+def test_coverage_on_exchangeable_data_meets_the_nominal_level():
+    rng = np.random.default_rng(0)
+    levels = (0.5, 0.8, 0.9, 0.95)
+    achieved = []
+    for trial in range(40):  # coverage holds on average over calibration draws
+        observed = rng.normal(size=(2000, 10, 4, 3)).cumsum(axis=1) * rng.uniform(1, 20, size=(2000, 1, 1, 1))
+        scale = make_scale("speed5", 1.0)(observed)
+        errors = np.abs(rng.standard_t(4, size=(2000, 3, 4))) * scale[:, None, :]  # grows with speed
+        quantiles = calibrate(errors[:1000], scale[:1000], levels)
+        coverage, _ = coverage_and_width(errors[1000:], scale[1000:], quantiles)
+        achieved.append(coverage.mean(axis=1))
+    mean = np.mean(achieved, axis=0)
+    assert np.all(mean >= np.array(levels) - 0.005) and np.all(mean <= np.array(levels) + 0.02)
+
+
+def test_adaptive_radii_are_tighter_than_fixed_ones_where_errors_follow_speed():
+    rng = np.random.default_rng(1)
+    observed = rng.normal(size=(4000, 10, 4, 3)).cumsum(axis=1) * rng.uniform(1, 20, size=(4000, 1, 1, 1))
+    scale = make_scale("speed5", 1.0)(observed)
+    errors = np.abs(rng.normal(size=(4000, 3, 4))) * scale[:, None, :]
+    widths = {}
+    for kind in ("fixed", "speed5"):
+        s = make_scale(kind, 1.0)(observed)
+        coverage, width = coverage_and_width(errors[2000:], s[2000:], calibrate(errors[:2000], s[:2000], (0.9,)))
+        assert abs(coverage.mean() - 0.9) < 0.02
+        widths[kind] = width.mean()
+    assert widths["speed5"] < 0.95 * widths["fixed"]
