@@ -31,14 +31,21 @@ from service.settings import Settings  # noqa: E402
 POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
 
 
-def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> float:
-    model = ModelRegistry.load(Settings()).models[model_name]
+def median_ms(call, repeats: int) -> float:
     times = []
     for _ in range(repeats):
         started = time.perf_counter()
-        model.predict(window[None])
+        call()
         times.append((time.perf_counter() - started) * 1000)
     return statistics.median(times)
+
+
+def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
+    """(the onnxruntime call at batch 1, the radii of one window at coverage 0.9), p50 ms."""
+    model = ModelRegistry.load(Settings()).models[model_name]
+    radii = model.card.calibration
+    return (median_ms(lambda: model.predict(window[None]), repeats),
+            median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats))
 
 
 def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
@@ -86,14 +93,14 @@ def main() -> None:
         stream = asyncio.run(stream_ms(port, args.model, window, args.requests))
     finally:
         deployment.stop()
-    bare = bare_call_ms(args.model, window, args.requests)
-    result = {"model": args.model, "bare_call_ms": bare, "http_round_trip_ms": http_round_trip,
+    bare, radii = bare_call_ms(args.model, window, args.requests)
+    result = {"model": args.model, "bare_call_ms": bare, "radii_ms": radii, "http_round_trip_ms": http_round_trip,
               "http_server_reported_ms": http_reported, "server_overhead_ms": http_reported - bare,
               "stream_round_trip_ms": stream}
     print(f"| one client, {args.model} | p50 ms |\n|---|---|\n| bare onnxruntime call, batch 1 | {bare:.3f} |\n"
           f"| HTTP predict, round trip | {http_round_trip:.3f} |\n| HTTP predict, latency the server reports | "
           f"{http_reported:.3f} (overhead {http_reported - bare:.3f}) |\n| websocket stream (binary), round trip | "
-          f"{stream:.3f} |")
+          f"{stream:.3f} |\n| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

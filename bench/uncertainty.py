@@ -18,34 +18,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from model.calibration import COVERAGES, calibrate, coverage_and_width, joint_errors, make_scale  # noqa: E402
+from model.calibration import (  # noqa: E402
+    COVERAGES, adaptive_quantiles, calibrate, coverage_and_width, errors_and_observed, fit_strengths, make_scale,
+    speed_scale, windows_of,
+)
 from model.data import get_dataset, load_sequences  # noqa: E402
 from model.evaluate import load_predictor  # noqa: E402
 from model.metrics import horizon_frames  # noqa: E402
-from model.windows import INPUT_FRAMES  # noqa: E402
 
 SCALES = ([("fixed", 0.0)] + [(kind, floor) for kind in ("speed2", "speed5", "speed9") for floor in (1.0, 3.0, 6.0)]
           + [("speed5", 12.0), ("sqrt5", 1.0), ("sqrt5", 4.0), ("body5", 1.0), ("body5", 3.0)])
 REPORTED = (0.9, 0.95)
-
-
-def windows_of(sequences, horizon: int, stride: int, used: list[int]) -> dict[int, np.ndarray]:
-    """{sub-action: (windows, 10 + horizon, joints, 3)} over every recording, a window every `stride` frames."""
-    length = INPUT_FRAMES + horizon
-    by_subaction: dict[int, list[np.ndarray]] = {}
-    for sequence in sequences:
-        frames = sequence.frames[:, used]
-        starts = range(0, len(frames) - length + 1, stride)
-        by_subaction.setdefault(sequence.subaction, []).extend(frames[s:s + length] for s in starts)
-    return {sub: np.stack(w) for sub, w in by_subaction.items()}
-
-
-def errors_and_observed(predict, windows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
-    observed = windows[:, :INPUT_FRAMES]
-    flat = observed.reshape(len(windows), INPUT_FRAMES, -1).astype(np.float32)
-    predicted = np.concatenate([predict(flat[i:i + 512]) for i in range(0, len(flat), 512)])
-    predicted = predicted.reshape(len(windows), horizon, -1, 3)
-    return joint_errors(predicted, windows[:, INPUT_FRAMES:]), observed
 
 
 def study(model: Path, stride: int, other_subject: str) -> dict:
@@ -56,7 +39,7 @@ def study(model: Path, stride: int, other_subject: str) -> dict:
               for sub, w in windows_of(load_sequences(spec, ["S11"]), horizon, stride, used).items()}
     other = np.concatenate(list(windows_of(load_sequences(spec, [other_subject]), horizon, stride, used).values()))
     other_errors, other_observed = errors_and_observed(predict, other, horizon)
-    rows = []
+    rows = [fitted_row(halves, other_errors, other_observed)]
     for kind, floor in SCALES:
         scale = make_scale(kind, floor)
         coverage, width = [], []
@@ -77,6 +60,31 @@ def study(model: Path, stride: int, other_subject: str) -> dict:
     return {"model": about["model"], "horizon": horizon, "stride": stride, "other_subject": other_subject,
             "windows": {str(s): len(h[0]) for s, h in halves.items()}, "coverages": list(COVERAGES),
             "frames": horizon_frames(horizon), "rows": rows}
+
+
+def fitted_row(halves: dict, other_errors: np.ndarray, other_observed: np.ndarray) -> dict:
+    """What export ships: (speed5 + 4) ** strength, the strength fitted per frame on the calibration half."""
+    coverage, width, strengths = [], [], []
+    for calibrate_on, test_on in ((1, 2), (2, 1)):
+        errors, observed = halves[calibrate_on]
+        speed = speed_scale(observed)
+        fitted = fit_strengths(errors, speed)
+        quantiles = adaptive_quantiles(errors, speed, fitted)
+        test_errors, test_observed = halves[test_on]
+        test_scale = speed_scale(test_observed)[:, None, :] ** fitted[None, :, None]  # (windows, frames, joints)
+        radii = quantiles[:, None] * test_scale[None]
+        coverage.append((test_errors[None] <= radii).mean(axis=(1, 3)))
+        width.append(radii.mean(axis=(1, 3)))
+        strengths.append(fitted.tolist())
+    errors = np.concatenate([halves[1][0], halves[2][0]])
+    speed = speed_scale(np.concatenate([halves[1][1], halves[2][1]]))
+    fitted = fit_strengths(errors, speed)
+    radii = adaptive_quantiles(errors, speed, fitted)[:, None] * (
+        speed_scale(other_observed)[:, None, :] ** fitted[None, :, None])[None]
+    return {"scale": "fitted (shipped)", "floor_mm": 4.0, "coverage_1_to_2": coverage[0].tolist(),
+            "coverage_2_to_1": coverage[1].tolist(), "width_mm": np.mean(width, axis=0).tolist(),
+            "cross_subject_coverage": (other_errors[None] <= radii).mean(axis=(1, 3)).tolist(),
+            "strengths": strengths}
 
 
 def markdown(result: dict) -> str:

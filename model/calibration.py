@@ -13,7 +13,14 @@ from typing import Callable
 
 import numpy as np
 
+from model.windows import INPUT_FRAMES
+
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
+SPEED_STEPS = 5  # the scale: a joint's mean speed over its last 5 observed steps ...
+FLOOR_MM = 4.0  # ... plus 4 mm a frame ...
+STRENGTHS = (0.0, 0.25, 0.5, 0.75, 1.0)  # ... to a power chosen per future frame (0: fixed radii)
+FIT_COVERAGE = 0.9  # the level whose mean radius picks each frame's strength
+CALIBRATION_STRIDE = 5  # a window every 5 frames of every validation recording
 Scale = Callable[[np.ndarray], np.ndarray]  # observed (windows, frames, joints, 3) mm -> (windows, joints) mm
 
 
@@ -66,3 +73,76 @@ def coverage_and_width(errors: np.ndarray, scales: np.ndarray, quantiles: np.nda
     radii = quantiles[:, None] * scales[None, :, None, :]  # (levels, windows, frames, joints)
     inside = errors[None] <= radii
     return inside.mean(axis=(1, 3)), radii.mean(axis=(1, 3))
+
+
+def speed_scale(observed: np.ndarray) -> np.ndarray:
+    """(windows, frames, joints, 3) mm -> (windows, joints): mean speed over the last SPEED_STEPS + FLOOR_MM."""
+    return _speed(observed, SPEED_STEPS) + FLOOR_MM
+
+
+def fit_strengths(errors: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    """(frames,) the power of the speed scale that gives each future frame its smallest mean radius at
+    FIT_COVERAGE: near 0.5 short-term, where speed says much about the error, and towards 0 far ahead."""
+    chosen = []
+    for frame in range(errors.shape[1]):
+        widths = []
+        for strength in STRENGTHS:
+            scale = speed ** strength
+            quantile = conformal_quantile(errors[:, frame] / scale, FIT_COVERAGE)
+            widths.append(float((quantile * scale).mean()))
+        chosen.append(STRENGTHS[int(np.argmin(widths))])
+    return np.array(chosen)
+
+
+def adaptive_quantiles(errors: np.ndarray, speed: np.ndarray, strengths: np.ndarray,
+                       coverages: tuple[float, ...] = COVERAGES) -> np.ndarray:
+    """(levels, frames, joints) quantiles of error / speed ** strength[frame]."""
+    scores = errors / speed[:, None, :] ** strengths[None, :, None]
+    return np.stack([conformal_quantile(scores, c) for c in coverages])
+
+
+def windows_of(sequences: list, horizon: int, stride: int, used: list[int]) -> dict[int, np.ndarray]:
+    """{sub-action: (windows, 10 + horizon, joints, 3)} over every recording, a window every `stride` frames."""
+    length = INPUT_FRAMES + horizon
+    by_subaction: dict[int, list[np.ndarray]] = {}
+    for sequence in sequences:
+        frames = sequence.frames[:, used]
+        starts = range(0, len(frames) - length + 1, stride)
+        by_subaction.setdefault(sequence.subaction, []).extend(frames[s:s + length] for s in starts)
+    return {sub: np.stack(w) for sub, w in by_subaction.items()}
+
+
+def errors_and_observed(predict, windows: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """(errors (windows, horizon, joints) mm, observed (windows, 10, joints, 3)) of a predictor on windows."""
+    observed = windows[:, :INPUT_FRAMES]
+    flat = observed.reshape(len(windows), INPUT_FRAMES, -1).astype(np.float32)
+    predicted = np.concatenate([predict(flat[i:i + 512]) for i in range(0, len(flat), 512)])
+    predicted = predicted.reshape(len(windows), horizon, -1, 3)
+    return joint_errors(predicted, windows[:, INPUT_FRAMES:]), observed
+
+
+def calibration_card(errors: np.ndarray, observed: np.ndarray, calibrated_on: str) -> dict:
+    """What the service needs to compute radii with numpy, and how they were made (the model card's entry)."""
+    speed = speed_scale(observed)
+    strengths = fit_strengths(errors, speed)
+    quantiles = adaptive_quantiles(errors, speed, strengths)
+    return {
+        "method": "split conformal prediction, locally adaptive, finite-sample corrected",
+        "definition": f"radius[frame][joint] = quantile[level][frame][joint] * (mean speed of the joint over its "
+                      f"last {SPEED_STEPS} observed steps, mm a frame, + {FLOOR_MM:g}) ** strength[frame]; "
+                      "levels between the calibrated ones are interpolated linearly",
+        "speed_steps": SPEED_STEPS, "floor_mm": FLOOR_MM, "strengths": strengths.tolist(),
+        "coverages": list(COVERAGES), "quantiles": np.round(quantiles, 4).tolist(),
+        "frame": "model (root-relative)", "calibrated_on": calibrated_on, "windows": len(errors),
+    }
+
+
+def calibrate_predictor(predict: Callable[[np.ndarray], np.ndarray], spec, sequences: list, horizon: int,
+                        stride: int = CALIBRATION_STRIDE) -> dict:
+    """The card's calibration entry for a predictor, from windows of the validation sequences."""
+    used = list(spec.skeleton.used_joints)
+    windows = np.concatenate(list(windows_of(sequences, horizon, stride, used).values()))
+    errors, observed = errors_and_observed(predict, windows, horizon)
+    folders = ",".join(sorted({s.folder for s in sequences}))
+    held_out = " (held-out files)" if "val" in spec.holdout_from.values() else ""
+    return calibration_card(errors, observed, f"{spec.name} {folders}{held_out}, a window every {stride} frames")

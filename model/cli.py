@@ -37,5 +37,9 @@ def export() -> None:
     _run("mgcn-export", "model.export", ("torch", "onnx", "onnxscript"))
 
 
+def calibrate() -> None:
+    _run("mgcn-calibrate", "model.calibrate", ("onnx",))
+
+
 def info() -> None:
     _run("mgcn-info", "model.info", ("torch",))

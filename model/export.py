@@ -18,6 +18,7 @@ from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, lo
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
+from model.calibration import calibrate_predictor
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.mgcn import MGCN, GraphConvLayer
 from model.skeleton import get_skeleton
@@ -159,7 +160,11 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     parity = parity_mm(network, path, _parity_windows(spec, sequences))
     if parity > PARITY_LIMIT_MM:
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
-    attach_card(path, make_card(name, network, state, validation, parity))
+    card = make_card(name, network, state, validation, parity)
+    if sequences is not None:  # radii for "uncertainty" requests: split conformal on the validation windows
+        card["calibration"] = calibrate_predictor(torch_predictor(network, torch.device("cpu")), spec, sequences,
+                                                  network.config.horizon)
+    attach_card(path, card)
     return path
 
 

@@ -1,12 +1,14 @@
-"""The one path of a prediction for HTTP and websocket alike: client poses in, client frames out."""
+"""The one path of a prediction for HTTP and websocket alike: client poses in, client frames (and radii) out."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from service.batcher import MicroBatcher
-from service.errors import InvalidPoses
-from service.frames import PoseFormat, from_model_frame, to_model_frame
+from service.errors import InvalidPoses, UnsupportedUncertainty
+from service.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
 from service.metrics import METRICS
 from service.redis_store import RedisSessionStore
 from service.registry import LoadedModel, ModelRegistry
@@ -14,8 +16,14 @@ from service.sessions import MemorySessionStore
 from service.settings import Settings
 
 
+@dataclass(frozen=True)
+class Forecast:
+    frames: np.ndarray  # (horizon, joints_out, 3), the client's units, layout and frame
+    radius: np.ndarray | None  # (horizon, joints_out), the client's units, when an uncertainty was asked
+
+
 class Engine:
-    """Models, their micro-batchers and the session store; every method raises domain errors only."""
+    """Models, their micro-batchers and the session stores; every method raises domain errors only."""
 
     def __init__(self, settings: Settings, registry: ModelRegistry) -> None:
         self.settings = settings
@@ -39,10 +47,20 @@ class Engine:
             await batcher.stop()
         await self.sessions.shutdown()
 
-    def resolve(self, name: str | None, horizon: int | None, fmt: PoseFormat) -> tuple[LoadedModel, int]:
-        """The model for a request and the horizon it will answer; the pose format must fit the model."""
+    def resolve(self, name: str | None, horizon: int | None, fmt: PoseFormat,
+                uncertainty: float | None = None) -> tuple[LoadedModel, int]:
+        """The model for a request and the horizon it will answer; the pose format (and the coverage asked,
+        if any) must fit the model."""
         model = self.registry.resolve(name, horizon)
         fmt.check(model.card)
+        if uncertainty is not None:
+            calibration = model.card.calibration
+            if calibration is None:
+                raise UnsupportedUncertainty(f"model {model.card.name} has no uncertainty calibration")
+            if fmt.frame == "world":
+                raise UnsupportedUncertainty("radii are calibrated in the model frame; world-frame radii "
+                                             "(root extrapolation included) are not calibrated yet")
+            calibration.check(uncertainty)
         return model, horizon or model.card.horizon
 
     @staticmethod
@@ -55,15 +73,19 @@ class Engine:
         return to_model_frame(array, fmt, model.card)
 
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
-                       motions: list[np.ndarray | None]) -> list[np.ndarray]:
-        """(n, input_frames, joints*3) model-frame windows -> n predictions in the client's format."""
+                       motions: list[np.ndarray | None], uncertainty: float | None = None) -> list[Forecast]:
+        """(n, input_frames, joints*3) model-frame windows -> n forecasts in the client's format."""
         future = await self.batchers[model.card.name].predict(windows)
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
-        return [from_model_frame(f[:horizon], fmt, model.card, m) for f, m in zip(future, motions)]
+        card = model.card
+        radii = None if uncertainty is None else card.calibration.radii(windows, uncertainty, horizon)
+        return [Forecast(from_model_frame(f[:horizon], fmt, card, m),
+                         None if radii is None else radius_to_client(radii[i], fmt, card))
+                for i, (f, m) in enumerate(zip(future, motions))]
 
-    async def predict_poses(self, model: LoadedModel, horizon: int, fmt: PoseFormat,
-                            windows_poses: list) -> list[np.ndarray]:
-        """Whole windows of client poses -> their predictions in the client's format (one model call)."""
+    async def predict_poses(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows_poses: list,
+                            uncertainty: float | None = None) -> list[Forecast]:
+        """Whole windows of client poses -> their forecasts in the client's format (one model call)."""
         rows, motions = [], []
         for poses in windows_poses:
             window, motion = self.poses_in(poses, fmt, model)
@@ -71,4 +93,4 @@ class Engine:
                 raise InvalidPoses(f"a window is exactly {model.card.input_frames} poses, got {len(window)}")
             rows.append(window)
             motions.append(motion)
-        return await self.forecast(model, horizon, fmt, np.stack(rows), motions)
+        return await self.forecast(model, horizon, fmt, np.stack(rows), motions, uncertainty)

@@ -28,6 +28,10 @@ class InvalidPoses(DomainError, ValueError):
     """Poses that cannot be brought to the model's frame."""
 
 
+class UnsupportedUncertainty(DomainError):
+    """A coverage outside a model's calibrated levels, or a model without calibration."""
+
+
 class UnknownSession(DomainError):
     def __init__(self) -> None:
         super().__init__("no such session (expired, deleted or never created)")

@@ -75,6 +75,18 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     return mm.reshape(len(mm), -1).astype(np.float32), motion
 
 
+def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard) -> np.ndarray:
+    """(T, joints) model-frame radii in mm -> (T, joints_out) in the client's units and layout: joints the model
+    does not predict are exact in the model frame (radius 0), twins take their twin's radius."""
+    if fmt.layout != "model":
+        full = np.zeros((len(radius), card.full_tree_joints))
+        full[:, list(card.used_joints)] = radius
+        for joint, twin in card.twins.items():
+            full[:, joint] = full[:, twin]
+        radius = full
+    return (radius / MM_PER[fmt.units]).astype(np.float32)
+
+
 def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
                      motion: np.ndarray | None = None) -> np.ndarray:
     """(T, joints*3) model-frame mm -> (T, joints_out, 3) in the client's units, layout and frame.

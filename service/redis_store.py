@@ -28,8 +28,8 @@ redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', now)
 if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 0 end
 redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[3])
 redis.call('HSET', KEYS[2], 'model', ARGV[4], 'horizon', ARGV[5], 'units', ARGV[6], 'layout', ARGV[7],
-           'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'count', 0,
-           'window', '', 'world', '')
+           'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'uncertainty', ARGV[12],
+           'count', 0, 'window', '', 'world', '')
 redis.call('PEXPIRE', KEYS[2], ARGV[2])
 return 1
 """
@@ -77,17 +77,19 @@ class RedisSessionStore:
         while len(self._meta) > META_CACHE:
             self._meta.popitem(last=False)
 
-    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat) -> SessionView:
+    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat,
+                     uncertainty: float | None = None) -> SessionView:
         card, session_id = model.card, new_session_id()
         arguments = [self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
-                     pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * 3 * card.joints]
+                     pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * 3 * card.joints,
+                     "" if uncertainty is None else repr(uncertainty)]
         try:
             created = await self._create(keys=[self._index, self._key(session_id)], args=arguments)
         except RedisError as error:
             raise _unavailable(error) from None
         if not created:
             raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
-        meta = SessionMeta(session_id, card.name, horizon, pose_format, 1)
+        meta = SessionMeta(session_id, card.name, horizon, pose_format, 1, uncertainty)
         self._remember(meta)
         return SessionView(meta, 0, card.input_frames, None, None)
 
@@ -151,7 +153,9 @@ class RedisSessionStore:
             raise UnknownSession()
         fmt = PoseFormat(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
                          frame=fields[b"frame"].decode())
-        meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]))
+        uncertainty = float(fields[b"uncertainty"]) if fields.get(b"uncertainty") else None
+        meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]),
+                           uncertainty)
         return meta, fields
 
     @staticmethod

@@ -12,6 +12,7 @@ import onnxruntime
 
 from service.errors import UnknownModel, UnsupportedHorizon
 from service.settings import Settings
+from service.uncertainty import Calibration
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,7 @@ class ModelCard:
     dataset: str
     preset: str
     validation: dict | None  # accuracy on the validation split, as export measured it
+    calibration: Calibration | None  # conformal radii for "uncertainty" requests; None: not calibrated
 
     @property
     def joints(self) -> int:
@@ -64,6 +66,7 @@ class ModelCard:
                 input_frames=int(card["input_frames"]), horizon=int(card["horizon"]), fps=int(card["fps"]),
                 units=str(card["units"]), dataset=str(card["dataset"]), preset=str(card["preset"]),
                 validation=card.get("validation"),
+                calibration=Calibration.from_card(card["calibration"]) if card.get("calibration") else None,
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None

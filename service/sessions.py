@@ -33,6 +33,7 @@ class SessionMeta:
     horizon: int
     pose_format: PoseFormat
     every: int
+    uncertainty: float | None = None  # the coverage of the radii its predictions carry, if asked
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ class Session:
     horizon: int
     pose_format: PoseFormat
     every: int = 1
+    uncertainty: float | None = None
     buffer: np.ndarray = field(init=False)
     world: np.ndarray | None = field(init=False, default=None)
     count: int = 0
@@ -86,7 +88,8 @@ class Session:
         return self.buffer.copy() if self.buffered >= len(self.buffer) else None
 
     def meta(self) -> SessionMeta:
-        return SessionMeta(self.session_id, self.model.card.name, self.horizon, self.pose_format, self.every)
+        return SessionMeta(self.session_id, self.model.card.name, self.horizon, self.pose_format, self.every,
+                           self.uncertainty)
 
     def view(self) -> SessionView:
         return SessionView(self.meta(), self.count, len(self.buffer), self.window(),
@@ -104,12 +107,13 @@ class MemorySessionStore:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def open(self, model: LoadedModel, horizon: int, pose_format: PoseFormat, every: int = 1) -> Session:
+    def open(self, model: LoadedModel, horizon: int, pose_format: PoseFormat, every: int = 1,
+             uncertainty: float | None = None) -> Session:
         """A new session object, for callers in this process (websocket streams)."""
         self.evict_expired()
         if len(self._sessions) >= self.max_sessions:
             raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
-        session = Session(new_session_id(), model, horizon, pose_format, every)
+        session = Session(new_session_id(), model, horizon, pose_format, every, uncertainty)
         self._sessions[session.session_id] = session
         return session
 
@@ -133,8 +137,9 @@ class MemorySessionStore:
         return len(expired)
 
     # the store interface (service.redis_store.RedisSessionStore has the same)
-    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat) -> SessionView:
-        return self.open(model, horizon, pose_format).view()
+    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat,
+                     uncertainty: float | None = None) -> SessionView:
+        return self.open(model, horizon, pose_format, uncertainty=uncertainty).view()
 
     async def meta(self, session_id: str) -> SessionMeta:
         return self.require(session_id).meta()

@@ -22,6 +22,7 @@ class ErrorCode(str, Enum):
     invalid_request = "invalid_request"
     invalid_poses = "invalid_poses"
     unsupported_horizon = "unsupported_horizon"
+    unsupported_uncertainty = "unsupported_uncertainty"
     unknown_model = "unknown_model"
     unknown_session = "unknown_session"
     not_found = "not_found"
@@ -39,6 +40,7 @@ class ErrorCode(str, Enum):
 
 STATUS = {
     ErrorCode.invalid_request: 422, ErrorCode.invalid_poses: 422, ErrorCode.unsupported_horizon: 422,
+    ErrorCode.unsupported_uncertainty: 422,
     ErrorCode.unknown_model: 404, ErrorCode.unknown_session: 404, ErrorCode.not_found: 404,
     ErrorCode.method_not_allowed: 405, ErrorCode.payload_too_large: 413, ErrorCode.unauthorized: 401,
     ErrorCode.rate_limited: 429, ErrorCode.overloaded: 429, ErrorCode.session_limit_reached: 429,
@@ -51,6 +53,7 @@ RETRY_AFTER_S = {ErrorCode.overloaded: 1, ErrorCode.session_limit_reached: 5, Er
 
 DOMAIN_CODES: dict[type[domain.DomainError], ErrorCode] = {
     domain.UnknownModel: ErrorCode.unknown_model, domain.UnsupportedHorizon: ErrorCode.unsupported_horizon,
+    domain.UnsupportedUncertainty: ErrorCode.unsupported_uncertainty,
     domain.InvalidPoses: ErrorCode.invalid_poses, domain.UnknownSession: ErrorCode.unknown_session,
     domain.SessionLimitReached: ErrorCode.session_limit_reached, domain.Overloaded: ErrorCode.overloaded,
     domain.InferenceFailed: ErrorCode.inference_failed,

@@ -11,7 +11,7 @@ from service import logs
 from service.api.deps import EngineDep
 from service.api.errors import ErrorCode, ServiceError
 from service.api.responses import json_response
-from service.engine import Engine
+from service.engine import Engine, Forecast
 from service.api.schemas import (
     ErrorBody, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
     SessionCreate, SessionCreated, SessionInfo, SessionPoses,
@@ -46,16 +46,17 @@ def list_models(engine: EngineDep) -> Response:
             "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
             "fps": card.fps, "units": card.units, "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
+            "uncertainty_levels": card.calibration.levels if card.calibration else [],
         })
     defaults = {str(h): registry.resolve(None, h).card.name for h in registry.horizons()}
     return json_response({"models": models, "default_by_horizon": defaults})
 
 
 async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
-                   windows_poses: list) -> tuple[LoadedModel, int, list]:
+                   windows_poses: list) -> tuple[LoadedModel, int, list[Forecast]]:
     fmt = _format(body)
-    model, horizon = engine.resolve(body.model, body.horizon, fmt)
-    return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses)
+    model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
+    return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses, body.uncertainty)
 
 
 def _prediction_body(model, horizon: int, units: str, started: float, **frames) -> dict:
@@ -67,8 +68,9 @@ def _prediction_body(model, horizon: int, units: str, started: float, **frames) 
 async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     """The next `horizon` poses after the 10 given ones."""
     started = time.perf_counter()
-    model, horizon, frames = await _predict(engine, body, [body.poses])
-    return json_response(_prediction_body(model, horizon, body.units, started, frames=frames[0]))
+    model, horizon, (forecast,) = await _predict(engine, body, [body.poses])
+    extra = {} if forecast.radius is None else {"radius": forecast.radius}
+    return json_response(_prediction_body(model, horizon, body.units, started, frames=forecast.frames, **extra))
 
 
 @api.post("/predict/batch", response_model=PredictionBatch)
@@ -77,8 +79,10 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     started = time.perf_counter()
     if len(body.windows) > engine.settings.max_batch_windows:
         raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_batch_windows} windows a request")
-    model, horizon, frames = await _predict(engine, body, [w.poses for w in body.windows])
-    return json_response(_prediction_body(model, horizon, body.units, started, predictions=frames))
+    model, horizon, forecasts = await _predict(engine, body, [w.poses for w in body.windows])
+    extra = {} if body.uncertainty is None else {"radii": [f.radius for f in forecasts]}
+    return json_response(_prediction_body(model, horizon, body.units, started,
+                                          predictions=[f.frames for f in forecasts], **extra))
 
 
 def _session_info(view: SessionView, ttl_s: float) -> dict:
@@ -91,8 +95,8 @@ def _session_info(view: SessionView, ttl_s: float) -> dict:
 async def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
     fmt = _format(body)
-    model, horizon = engine.resolve(body.model, body.horizon, fmt)
-    view = await engine.sessions.create(model, horizon, fmt)
+    model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
+    view = await engine.sessions.create(model, horizon, fmt, body.uncertainty)
     return json_response({"session_id": view.meta.session_id, "ttl_s": engine.settings.session_ttl_s,
                           "model": model.card.name, "horizon": horizon}, 201)
 
@@ -109,8 +113,10 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
     view = await engine.sessions.append(session_id, rows, motion)
     prediction = None
     if view.window is not None:
-        (frames,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world])
-        prediction = _prediction_body(model, meta.horizon, fmt.units, started, frames=frames)
+        (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world],
+                                            meta.uncertainty)
+        extra = {} if forecast.radius is None else {"radius": forecast.radius}
+        prediction = _prediction_body(model, meta.horizon, fmt.units, started, frames=forecast.frames, **extra)
     return json_response({"buffered": view.buffered, "prediction": prediction})
 
 

@@ -30,6 +30,10 @@ class PoseOptions(BaseModel):
 class ModelSelection(PoseOptions):
     horizon: int | None = Field(None, ge=1, le=MAX_HORIZON, description="future frames (10 = 400 ms, 25 = 1 s)")
     model: str | None = Field(None, max_length=100, description="model name; default: the one for the horizon")
+    uncertainty: float | None = Field(
+        None, gt=0, lt=1, description="coverage of the radii to return with the frames, e.g. 0.9: each joint lies "
+                                      "within its radius with this probability (within the model's calibrated "
+                                      "levels, /v1/models; model frame only)")
 
 
 class PredictRequest(ModelSelection):
@@ -55,10 +59,14 @@ class _PredictionMeta(BaseModel):
 
 class Prediction(_PredictionMeta):
     frames: list[Pose] = Field(..., description="[horizon][joints][3], the predicted future")
+    radius: list[list[float]] | None = Field(None, description="[horizon][joints], in the request's units: how far "
+                                                               "each joint may be off, at the coverage asked")
 
 
 class PredictionBatch(_PredictionMeta):
     predictions: list[list[Pose]]
+    radii: list[list[list[float]]] | None = Field(None, description="one [horizon][joints] per window, in the "
+                                                                    "order of predictions, when asked")
 
 
 class SessionCreate(ModelSelection):
@@ -104,6 +112,8 @@ class ModelInfo(BaseModel):
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")
+    uncertainty_levels: list[float] = Field([], description="calibrated coverages; any between the first and the "
+                                                            "last may be asked ([]: not calibrated)")
 
 
 class ModelList(BaseModel):

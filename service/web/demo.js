@@ -1,7 +1,8 @@
 // The demo page: plays a clip over WS /v1/stream and draws now, predicted and true future.
 "use strict";
 
-const demoStats = { connected: false, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, error: null };
+const demoStats = { connected: false, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0, error: null };
+const COVERAGE = 0.9;  // the halo around each predicted joint holds its true position with this probability
 window.demoStats = demoStats;
 
 const $ = (id) => document.getElementById(id);
@@ -103,6 +104,9 @@ function play() {
   const sentAt = new Map();
   socket.onopen = () => {
     const hello = { type: "hello", model: modelName, horizon: 25, every: 1 };
+    const chosen = models.find((m) => m.name === modelName);
+    const levels = chosen ? chosen.uncertainty_levels || [] : [];
+    if (levels.length && levels[0] <= COVERAGE && COVERAGE <= levels[levels.length - 1]) hello.uncertainty = COVERAGE;
     if ($("key").value) hello.api_key = $("key").value;
     socket.send(JSON.stringify(hello));
   };
@@ -119,7 +123,7 @@ function play() {
         frame += 1;
       }, 1000 / FPS);
     } else if (message.type === "prediction") {
-      latest = { seq: message.seq, frames: message.frames };
+      latest = { seq: message.seq, frames: message.frames, radius: message.radius || null };
       demoStats.predictions += 1;
       demoStats.latencyMs = performance.now() - (sentAt.get(message.seq) || performance.now());
       $("count").textContent = demoStats.predictions;
@@ -144,10 +148,14 @@ function draw(frame, errors) {
   const now = clip.frames[frame];
   const truth = clip.frames[frame + k];
   let predicted = null;
+  let radius = null;
   if (latest && latest.frames.length >= k) {
     // the prediction made at seq s covers frames s+1..s+T; re-index it to the same future frame
     const offset = frame + k - latest.seq - 1;
-    if (offset >= 0 && offset < latest.frames.length) predicted = latest.frames[offset];
+    if (offset >= 0 && offset < latest.frames.length) {
+      predicted = latest.frames[offset];
+      radius = latest.radius ? latest.radius[offset] : null;
+    }
   }
   if (predicted && truth) {
     errors.push(meanJointError(predicted, truth));
@@ -175,6 +183,14 @@ function draw(frame, errors) {
         const [x1, y1] = project(pose[j]);
         const [x2, y2] = project(p < 0 ? [0, 0, 0] : pose[p]);
         ctx.beginPath(); ctx.moveTo(x1, y1); ctx.lineTo(x2, y2); ctx.stroke();
+      }
+      if (pose === predicted && radius) {  // where each joint may be, at the chosen coverage
+        ctx.fillStyle = "rgba(214, 39, 40, 0.12)";
+        for (let j = 0; j < pose.length; j++) {
+          const [x, y] = project(pose[j]);
+          ctx.beginPath(); ctx.arc(x, y, radius[j] * scale, 0, 2 * Math.PI); ctx.fill();
+        }
+        demoStats.halos += 1;
       }
     }
   }

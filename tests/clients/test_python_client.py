@@ -161,3 +161,24 @@ def test_replay_takes_the_demo_clip_and_infers_the_skeleton(start_server, tmp_pa
     with pytest.raises(SystemExit) as error:
         replay([str(unknown), "--url", base])
     assert "unknown recording format" in str(error.value) and ".npy" in str(error.value) and ".json" in str(error.value)
+
+
+def test_the_client_returns_radii_with_the_frames_when_asked(start_server):
+    _, base, _ = start_server()
+    window = walking_poses()
+    with MotionClient(base) as client:
+        plain = client.predict(window, horizon=10)
+        frames, radius = client.predict(window, horizon=10, uncertainty=0.9)
+        np.testing.assert_allclose(frames, plain, atol=1e-4)
+        assert radius.shape == (10, 22) and np.all(radius > 0)
+        batch_frames, radii = client.predict_batch(np.stack([window, window]), horizon=10, uncertainty=0.9)
+        assert batch_frames.shape == (2, 10, 22, 3) and np.allclose(radii[0], radius, rtol=1e-5)
+        with client.session(horizon=10, uncertainty=0.9) as session:
+            _, pushed = session.push(window)
+        np.testing.assert_allclose(pushed, radius, rtol=1e-5)
+        for encoding in ("f32", "json"):
+            last = list(client.stream(window, horizon=10, encoding=encoding, uncertainty=0.9))[-1]
+            np.testing.assert_allclose(last.radius, radius, rtol=1e-5)
+        with pytest.raises(InvalidRequest) as refused:
+            client.predict(window, horizon=10, uncertainty=0.2)
+        assert refused.value.code == "unsupported_uncertainty"

@@ -28,25 +28,32 @@ class StreamPrediction:
     seq: int  # the seq of the latest pose in the window it was predicted from
     frames: np.ndarray  # (horizon, joints, 3)
     latency_ms: float  # as the server measured it
+    radius: np.ndarray | None = None  # (horizon, joints) when the stream asked for an uncertainty
 
 
 def _options(units, layout, frame) -> dict:
     return {k: v for k, v in {"units": units, "layout": layout, "frame": frame}.items() if v is not None}
 
 
-def _predict_body(window, horizon, model, options) -> dict:
-    body = {"poses": np.asarray(window, dtype=float).tolist(), "horizon": horizon, **options}
-    return {**body, "model": model} if model else body
+def _selection(horizon, model, uncertainty, options) -> dict:
+    """The horizon, the pose options, and the model and coverage where given."""
+    chosen = {"model": model, "uncertainty": uncertainty}
+    return {"horizon": horizon, **options, **{k: v for k, v in chosen.items() if v is not None}}
 
 
-def _batch_body(windows, horizon, model, options) -> dict:
-    body = {"windows": [{"poses": np.asarray(w, dtype=float).tolist()} for w in windows], "horizon": horizon,
-            **options}
-    return {**body, "model": model} if model else body
+def _predict_body(window, horizon, model, uncertainty, options) -> dict:
+    return {"poses": np.asarray(window, dtype=float).tolist(), **_selection(horizon, model, uncertainty, options)}
 
 
-def _session_body(horizon, model, options) -> dict:
-    return {"horizon": horizon, **options, **({"model": model} if model else {})}
+def _batch_body(windows, horizon, model, uncertainty, options) -> dict:
+    return {"windows": [{"poses": np.asarray(w, dtype=float).tolist()} for w in windows],
+            **_selection(horizon, model, uncertainty, options)}
+
+
+def _with_radius(body: dict, frames_key: str = "frames", radius_key: str = "radius"):
+    """The frames, or (frames, radius) where the request asked for an uncertainty."""
+    frames = np.asarray(body[frames_key], dtype=np.float32)
+    return frames if radius_key not in body else (frames, np.asarray(body[radius_key], dtype=np.float32))
 
 
 def _push_body(poses) -> dict:
@@ -54,9 +61,9 @@ def _push_body(poses) -> dict:
     return {"poses": (poses[None] if poses.ndim == 2 else poses).tolist()}
 
 
-def _pushed(body: dict) -> np.ndarray | None:
+def _pushed(body: dict):
     prediction = body["prediction"]
-    return None if prediction is None else np.asarray(prediction["frames"], dtype=np.float32)
+    return None if prediction is None else _with_radius(prediction)
 
 
 def _checked(response: httpx.Response) -> dict | None:
@@ -71,10 +78,8 @@ def _checked(response: httpx.Response) -> dict | None:
     return body
 
 
-def _hello(horizon, model, every, encoding, api_key, options) -> str:
-    body = {"type": "hello", "horizon": horizon, "every": every, "encoding": encoding, **options}
-    if model:
-        body["model"] = model
+def _hello(horizon, model, uncertainty, every, encoding, api_key, options) -> str:
+    body = {"type": "hello", "every": every, "encoding": encoding, **_selection(horizon, model, uncertainty, options)}
     if api_key:
         body["api_key"] = api_key
     return json.dumps(body)
@@ -86,15 +91,24 @@ def _encode_pose(seq: int, pose: np.ndarray, encoding: str) -> str | bytes:
     return json.dumps({"type": "pose", "seq": seq, "joints": np.asarray(pose, dtype=float).tolist()})
 
 
-def _decode(message: str | bytes, frames_shape: list[int]) -> StreamPrediction | None:
+def _shapes(ready: dict) -> tuple[list[int], list[int] | None]:
+    """(frames_shape, radius_shape or None) from the ready message."""
+    return ready["frames_shape"], ready.get("radius_shape")
+
+
+def _decode(message: str | bytes, shapes: tuple[list[int], list[int] | None]) -> StreamPrediction | None:
     """A prediction, None for other messages; error messages raise."""
+    frames_shape, radius_shape = shapes
     if isinstance(message, bytes):
         seq, latency_ms = PREDICTION_HEADER.unpack_from(message)
-        frames = np.frombuffer(message, "<f4", offset=PREDICTION_HEADER.size).reshape(frames_shape)
-        return StreamPrediction(seq, frames, latency_ms)
+        values = np.frombuffer(message, "<f4", offset=PREDICTION_HEADER.size)
+        count = int(np.prod(frames_shape))
+        radius = None if radius_shape is None else values[count:].reshape(radius_shape)
+        return StreamPrediction(seq, values[:count].reshape(frames_shape), latency_ms, radius)
     body = json.loads(message)
     if body.get("type") == "prediction":
-        return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"])
+        radius = np.asarray(body["radius"], dtype=np.float32) if "radius" in body else None
+        return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"], radius)
     if body.get("type") == "error":
         raise from_stream_message(body)
     return None
@@ -142,23 +156,26 @@ class MotionClient(_Base):
     def models(self) -> list[dict]:
         return _checked(self.http.get("/v1/models"))["models"]
 
-    def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
-        """(10, joints, 3) -> (horizon, joints, 3)."""
-        body = _checked(self.http.post("/v1/predict", json=_predict_body(window, horizon, model, self.options)))
-        return np.asarray(body["frames"], dtype=np.float32)
+    def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None,
+                uncertainty: float | None = None):
+        """(10, joints, 3) -> (horizon, joints, 3); with `uncertainty` (e.g. 0.9), (frames, radius (horizon, joints))."""
+        body = _predict_body(window, horizon, model, uncertainty, self.options)
+        return _with_radius(_checked(self.http.post("/v1/predict", json=body)))
 
-    def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
-        """(n, 10, joints, 3) -> (n, horizon, joints, 3), in one model call on the server."""
-        body = _checked(self.http.post("/v1/predict/batch", json=_batch_body(windows, horizon, model, self.options)))
-        return np.asarray(body["predictions"], dtype=np.float32)
+    def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None,
+                      uncertainty: float | None = None):
+        """(n, 10, joints, 3) -> (n, horizon, joints, 3) in one model call; with `uncertainty`, (frames, radii)."""
+        body = _batch_body(windows, horizon, model, uncertainty, self.options)
+        return _with_radius(_checked(self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
-    def session(self, horizon: int = 10, model: str | None = None) -> "Session":
-        body = _checked(self.http.post("/v1/sessions", json=_session_body(horizon, model, self.options)))
+    def session(self, horizon: int = 10, model: str | None = None, uncertainty: float | None = None) -> "Session":
+        """A server-side window; with `uncertainty`, its pushes answer (frames, radius)."""
+        body = _checked(self.http.post("/v1/sessions", json=_selection(horizon, model, uncertainty, self.options)))
         return Session(self, body["session_id"], body["horizon"])
 
     def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None, every: int = 1,
                encoding: str = "f32", fps: float | None = None, reconnect: int = 3,
-               drain_s: float = 2.0) -> Iterator[StreamPrediction]:
+               drain_s: float = 2.0, uncertainty: float | None = None) -> Iterator[StreamPrediction]:
         """Sends poses one by one (paced at `fps` if given) and yields predictions as they arrive.
 
         It ends as soon as the prediction of the last pose that is due one has arrived (waiting at most
@@ -171,8 +188,8 @@ class MotionClient(_Base):
         while True:
             try:
                 with sync_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
-                    ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
-                    shape = _ready(ws.recv(timeout=10))["frames_shape"]
+                    ws.send(_hello(horizon, model, uncertainty, every, encoding, self.api_key, self.options))
+                    shapes = _shapes(_ready(ws.recv(timeout=10)))
                     due = _LastDue(every)  # a new connection is a new session: its count starts again
                     for seq, pose in history[-WINDOW_POSES:]:
                         ws.send(_encode_pose(seq, pose, encoding))
@@ -185,7 +202,7 @@ class MotionClient(_Base):
                                 message = _poll(ws, remaining)
                                 if message is None:
                                     break
-                                if (prediction := _decode(message, shape)) is not None:
+                                if (prediction := _decode(message, shapes)) is not None:
                                     yield prediction
                                     due.answered = prediction.seq
                         item = next(iterator, None)
@@ -197,7 +214,7 @@ class MotionClient(_Base):
                         ws.send(_encode_pose(seq, pose, encoding))
                         due.sent(seq)
                         while (message := _poll(ws, 0)) is not None:
-                            if (prediction := _decode(message, shape)) is not None:
+                            if (prediction := _decode(message, shapes)) is not None:
                                 yield prediction
                                 due.answered = prediction.seq
                     deadline = time.perf_counter() + drain_s
@@ -205,7 +222,7 @@ class MotionClient(_Base):
                         message = _poll(ws, max(0.0, deadline - time.perf_counter()))
                         if message is None:
                             break
-                        if (prediction := _decode(message, shape)) is not None:
+                        if (prediction := _decode(message, shapes)) is not None:
                             yield prediction
                             due.answered = prediction.seq
                     return
@@ -260,8 +277,9 @@ class Session:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def push(self, poses: np.ndarray) -> np.ndarray | None:
-        """(n, joints, 3) or (joints, 3) new poses -> (horizon, joints, 3) once the window is full, else None."""
+    def push(self, poses: np.ndarray):
+        """(n, joints, 3) or (joints, 3) new poses -> (horizon, joints, 3) once the window is full, else None;
+        (frames, radius) for a session created with an uncertainty."""
         return _pushed(_checked(self.client.http.post(f"/v1/sessions/{self.session_id}/poses",
                                                       json=_push_body(poses))))
 
@@ -293,27 +311,29 @@ class AsyncMotionClient(_Base):
     async def models(self) -> list[dict]:
         return _checked(await self.http.get("/v1/models"))["models"]
 
-    async def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
-        body = _checked(await self.http.post("/v1/predict", json=_predict_body(window, horizon, model, self.options)))
-        return np.asarray(body["frames"], dtype=np.float32)
+    async def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None,
+                      uncertainty: float | None = None):
+        body = _predict_body(window, horizon, model, uncertainty, self.options)
+        return _with_radius(_checked(await self.http.post("/v1/predict", json=body)))
 
-    async def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None) -> np.ndarray:
-        body = _checked(await self.http.post("/v1/predict/batch",
-                                             json=_batch_body(windows, horizon, model, self.options)))
-        return np.asarray(body["predictions"], dtype=np.float32)
+    async def predict_batch(self, windows: np.ndarray, horizon: int = 10, model: str | None = None,
+                            uncertainty: float | None = None):
+        body = _batch_body(windows, horizon, model, uncertainty, self.options)
+        return _with_radius(_checked(await self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
-    async def session(self, horizon: int = 10, model: str | None = None) -> "AsyncSession":
-        body = _checked(await self.http.post("/v1/sessions", json=_session_body(horizon, model, self.options)))
+    async def session(self, horizon: int = 10, model: str | None = None,
+                      uncertainty: float | None = None) -> "AsyncSession":
+        body = _checked(await self.http.post("/v1/sessions", json=_selection(horizon, model, uncertainty, self.options)))
         return AsyncSession(self, body["session_id"], body["horizon"])
 
     async def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None,
                      every: int = 1, encoding: str = "f32", fps: float | None = None,
-                     drain_s: float = 2.0) -> AsyncIterator[StreamPrediction]:
+                     drain_s: float = 2.0, uncertainty: float | None = None) -> AsyncIterator[StreamPrediction]:
         """Sends poses (paced at `fps` if given) and yields predictions as they arrive; it ends as soon as the
         prediction of the last pose that is due one has arrived (waiting at most `drain_s` for it)."""
         async with async_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
-            await ws.send(_hello(horizon, model, every, encoding, self.api_key, self.options))
-            shape = _ready(await asyncio.wait_for(ws.recv(), 10))["frames_shape"]
+            await ws.send(_hello(horizon, model, uncertainty, every, encoding, self.api_key, self.options))
+            shapes = _shapes(_ready(await asyncio.wait_for(ws.recv(), 10)))
             received: asyncio.Queue = asyncio.Queue()
 
             async def reader() -> None:
@@ -337,7 +357,7 @@ class AsyncMotionClient(_Base):
                         message = received.get_nowait()
                         if message is None:
                             raise StreamClosed("stream_closed", "the server closed the stream")
-                        if (prediction := _decode(message, shape)) is not None:
+                        if (prediction := _decode(message, shapes)) is not None:
                             yield prediction
                             due.answered = prediction.seq
                 deadline = time.perf_counter() + drain_s
@@ -348,7 +368,7 @@ class AsyncMotionClient(_Base):
                         break
                     if message is None:
                         break
-                    if (prediction := _decode(message, shape)) is not None:
+                    if (prediction := _decode(message, shapes)) is not None:
                         yield prediction
                         due.answered = prediction.seq
             finally:
@@ -359,7 +379,7 @@ class AsyncSession:
     def __init__(self, client: AsyncMotionClient, session_id: str, horizon: int) -> None:
         self.client, self.session_id, self.horizon = client, session_id, horizon
 
-    async def push(self, poses: np.ndarray) -> np.ndarray | None:
+    async def push(self, poses: np.ndarray):
         return _pushed(_checked(await self.client.http.post(f"/v1/sessions/{self.session_id}/poses",
                                                             json=_push_body(poses))))
 

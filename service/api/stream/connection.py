@@ -16,7 +16,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.api.errors import ErrorCode, ServiceError
 from service.api.security import key_matches, offered_key
-from service.api.stream.codec import LAYOUT, decode_pose, encode_prediction
+from service.api.stream.codec import LAYOUT, RADIUS_LAYOUT, decode_pose, encode_prediction
 from service.api.stream.messages import MESSAGE_TYPES, error_message, parse_hello
 from service.engine import Engine
 from service.errors import DomainError
@@ -192,16 +192,18 @@ class StreamConnection:
             return
         hello = parse_hello(body)
         fmt = hello.pose_format
-        model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt)
-        self.session = self.engine.streams.open(model, horizon, fmt, hello.every)
+        model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt, hello.uncertainty)
+        self.session = self.engine.streams.open(model, horizon, fmt, hello.every, hello.uncertainty)
         self.binary = hello.encoding == "f32"
         joints = fmt.joints_in(model.card)  # answers come in the layout the poses came in
         ready = {"type": "ready", "session_id": self.session.session_id, "model": model.card.name,
                  "horizon": horizon, "fps": model.card.fps, "input_frames": model.card.input_frames,
                  "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame, "encoding": hello.encoding,
                  "pose_shape": [joints, 3], "frames_shape": [horizon, joints, 3]}
+        if hello.uncertainty is not None:
+            ready |= {"uncertainty": hello.uncertainty, "radius_shape": [horizon, joints]}
         if self.binary:
-            ready["binary"] = LAYOUT
+            ready["binary"] = LAYOUT if hello.uncertainty is None else RADIUS_LAYOUT
         self.outbox.put_control(orjson.dumps(ready).decode())
 
     def _on_pose(self, body: dict) -> None:
@@ -242,8 +244,8 @@ class StreamConnection:
             seq, window, world, started = self.pending
             self.pending = None
             try:
-                (frames,) = await self.engine.forecast(session.model, session.horizon, session.pose_format,
-                                                       window[None], [world])
+                (forecast,) = await self.engine.forecast(session.model, session.horizon, session.pose_format,
+                                                         window[None], [world], session.uncertainty)
             except DomainError as error:
                 failure = ServiceError.from_domain(error)
                 message = error_message(failure.code, failure.message, seq)
@@ -255,9 +257,10 @@ class StreamConnection:
             latency_ms = (time.perf_counter() - started) * 1000
             METRICS.stream_prediction_seconds.labels(model=session.model.card.name).observe(latency_ms / 1000)
             if self.binary:
-                message = encode_prediction(seq, latency_ms, frames)
+                message = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius)
             else:
-                message = orjson.dumps({"type": "prediction", "seq": seq, "frames": frames,
-                                        "latency_ms": round(latency_ms, 3)},
-                                       option=orjson.OPT_SERIALIZE_NUMPY).decode()
+                body = {"type": "prediction", "seq": seq, "frames": forecast.frames, "latency_ms": round(latency_ms, 3)}
+                if forecast.radius is not None:
+                    body["radius"] = forecast.radius
+                message = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
             self.outbox.put_prediction(message)

@@ -1,0 +1,36 @@
+"""mgcn-calibrate: (re)calibrate an exported model's uncertainty radii on the validation split, in its card.
+
+mgcn-export calibrates every model it writes; this command does it for a model exported before that, or
+again on other data, with onnxruntime (no checkpoint needed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from model.calibration import calibrate_predictor
+from model.data import default_data_root, get_dataset, load_split
+from model.evaluate import load_predictor
+from model.export import attach_card
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="mgcn-calibrate", description=__doc__.split("\n\n")[0])
+    parser.add_argument("model", type=Path, help="an exported .onnx (its card is rewritten in place)")
+    parser.add_argument("--data-root", type=Path, default=None)
+    args = parser.parse_args(argv)
+    predict, about = load_predictor(args.model)
+    card = json.loads(args.model.with_suffix(".json").read_text())
+    spec = get_dataset(about["dataset"])
+    sequences = load_split(spec, "val", args.data_root or default_data_root())
+    card["calibration"] = calibrate_predictor(predict, spec, sequences, about["horizon"])
+    attach_card(args.model, card)
+    calibration = card["calibration"]
+    print(f"{args.model.name}: calibrated on {calibration['calibrated_on']} ({calibration['windows']} windows), "
+          f"levels {calibration['coverages']}, strengths per frame {calibration['strengths']}")
+
+
+if __name__ == "__main__":
+    main()

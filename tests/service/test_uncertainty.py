@@ -1,0 +1,104 @@
+"""Radii from the card's calibration: the numpy computation, and the round trip over HTTP, sessions,
+batches and both websocket encodings."""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+import pytest
+
+from service.errors import UnsupportedUncertainty
+from service.uncertainty import Calibration
+from tests.conftest import walking_poses
+
+POSES = walking_poses()
+
+
+def calibration() -> Calibration:
+    quantiles = np.stack([np.full((3, 2), level) for level in (1.0, 2.0, 4.0)])
+    return Calibration(np.array([0.5, 0.8, 0.9]), quantiles, np.array([0.0, 0.5, 1.0]), floor_mm=1.0,
+                       speed_steps=2)
+
+
+def test_radii_interpolate_between_levels_and_follow_speed():
+    still = np.zeros((1, 10, 6))
+    moving = np.zeros((1, 10, 6))
+    moving[0, :, 0] = 3.0 * np.arange(10)  # joint 0 moves 3 mm a frame: scale 3 + 1 = 4
+    np.testing.assert_allclose(calibration().radii(still, 0.8, 3)[0], 2.0)
+    np.testing.assert_allclose(calibration().radii(still, 0.85, 3)[0], 3.0)  # halfway from 2 to 4
+    radius = calibration().radii(moving, 0.5, 3)[0]
+    np.testing.assert_allclose(radius[:, 0], [1.0, 2.0, 4.0])  # 4 ** strength, per future frame
+    np.testing.assert_allclose(radius[:, 1], 1.0)
+    with pytest.raises(UnsupportedUncertainty) as outside:
+        calibration().radii(still, 0.95, 3)
+    assert outside.value.details["range"] == [0.5, 0.9]
+
+
+def test_http_predict_batch_and_models_carry_radii(client, registry):
+    models = {m["name"]: m for m in client.get("/v1/models").json()["models"]}
+    assert models["h36m-small-t10"]["uncertainty_levels"] == [0.5, 0.8, 0.9, 0.95, 0.99]
+    plain = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
+    answer = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10, "uncertainty": 0.9}).json()
+    assert answer["frames"] == plain["frames"] and "radius" not in plain
+    radius = np.array(answer["radius"])
+    expected = registry.models["h36m-small-t10"].card.calibration.radii(
+        POSES.reshape(1, 10, -1).astype(np.float32), 0.9, 10)[0]
+    np.testing.assert_allclose(radius, expected, rtol=1e-5)
+    wider = np.array(client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10,
+                                                      "uncertainty": 0.95}).json()["radius"])
+    assert radius.shape == (10, 22) and np.all(radius > 0) and np.all(wider >= radius)
+    metres = client.post("/v1/predict", json={"poses": (POSES / 1000).tolist(), "horizon": 10, "units": "m",
+                                              "uncertainty": 0.9}).json()
+    np.testing.assert_allclose(np.array(metres["radius"]) * 1000, radius, rtol=1e-4)
+    batch = client.post("/v1/predict/batch", json={"windows": [{"poses": POSES.tolist()}] * 2, "horizon": 10,
+                                                   "uncertainty": 0.9}).json()
+    assert len(batch["radii"]) == 2 and np.allclose(batch["radii"][1], radius, rtol=1e-5)
+
+
+def test_full_tree_radii_are_zero_where_the_model_frame_is_exact(client, registry):
+    card = registry.models["h36m-small-t10"].card
+    full = np.zeros((10, 32, 3))
+    full[:, list(card.used_joints)] = POSES
+    answer = client.post("/v1/predict", json={"poses": full.tolist(), "horizon": 10, "layout": "h36m32",
+                                              "uncertainty": 0.9}).json()
+    radius = np.array(answer["radius"])
+    assert radius.shape == (10, 32)
+    assert np.all(radius[:, list(card.constant_joints_mm)] == 0)
+    for joint, twin in card.twins.items():
+        np.testing.assert_array_equal(radius[:, joint], radius[:, twin])
+
+
+@pytest.mark.parametrize("body, code", [({"uncertainty": 0.3}, "unsupported_uncertainty"),
+                                        ({"uncertainty": 1.5}, "invalid_request"),
+                                        ({"uncertainty": 0.9, "frame": "world", "layout": "h36m32"},
+                                         "unsupported_uncertainty")])
+def test_uncertainty_outside_what_is_calibrated_is_refused_with_the_range(client, body, code):
+    poses = POSES if "layout" not in body else np.zeros((10, 32, 3)) + np.arange(32)[None, :, None]
+    answer = client.post("/v1/predict", json={"poses": poses.tolist(), "horizon": 10, **body})
+    assert answer.status_code == 422 and answer.json()["error"]["code"] == code
+    if body["uncertainty"] == 0.3:
+        assert answer.json()["error"]["details"]["range"] == [0.5, 0.99]
+
+
+def test_sessions_and_both_stream_encodings_carry_radii(client):
+    session = client.post("/v1/sessions", json={"horizon": 10, "uncertainty": 0.9}).json()["session_id"]
+    pushed = client.post(f"/v1/sessions/{session}/poses", json={"poses": POSES.tolist()}).json()
+    direct = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10, "uncertainty": 0.9}).json()
+    np.testing.assert_allclose(pushed["prediction"]["radius"], direct["radius"], rtol=1e-5)
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "horizon": 10, "uncertainty": 0.9})
+        ready = ws.receive_json()
+        assert ready["radius_shape"] == [10, 22] and ready["uncertainty"] == 0.9
+        for seq, pose in enumerate(POSES):
+            ws.send_json({"type": "pose", "seq": seq, "joints": pose.tolist()})
+        np.testing.assert_allclose(ws.receive_json()["radius"], direct["radius"], rtol=1e-5)
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "horizon": 10, "uncertainty": 0.9, "encoding": "f32"})
+        assert "radius_shape" in ws.receive_json()["binary"]["prediction"]
+        for seq, pose in enumerate(POSES):
+            ws.send_bytes(struct.pack("<q", seq) + pose.astype("<f4").tobytes())
+        message = ws.receive_bytes()
+        assert len(message) == 12 + 4 * (10 * 22 * 3 + 10 * 22)
+        radius = np.frombuffer(message, "<f4", offset=12 + 4 * 660).reshape(10, 22)
+        np.testing.assert_allclose(radius, direct["radius"], rtol=1e-5)
