@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from model.calibration import (  # noqa: E402
     COVERAGES, adaptive_quantiles, calibrate, coverage_and_width, errors_and_observed, fit_strengths, make_scale,
-    speed_scale, windows_of,
+    speed_scale, windows_of, world_errors_and_scales,
 )
 from model.data import get_dataset, load_sequences  # noqa: E402
 from model.evaluate import load_predictor  # noqa: E402
@@ -57,7 +57,11 @@ def study(model: Path, stride: int, other_subject: str) -> dict:
         rows.append({"scale": kind, "floor_mm": floor, "coverage_1_to_2": coverage[0].tolist(),
                      "coverage_2_to_1": coverage[1].tolist(), "width_mm": np.mean(width, axis=0).tolist(),
                      "cross_subject_coverage": cross.tolist()})
+    card = json.loads(model.with_suffix(".json").read_text())
+    world = world_errors_and_scales(predict, card, load_sequences(spec, ["S11"], representation="world"), horizon,
+                                    stride)
     return {"model": about["model"], "horizon": horizon, "stride": stride, "other_subject": other_subject,
+            "world": world_row(world),
             "windows": {str(s): len(h[0]) for s, h in halves.items()}, "coverages": list(COVERAGES),
             "frames": horizon_frames(horizon), "rows": rows}
 
@@ -87,6 +91,21 @@ def fitted_row(halves: dict, other_errors: np.ndarray, other_observed: np.ndarra
             "strengths": strengths}
 
 
+def world_row(world: dict) -> dict:
+    """The shipped world-frame radii (full tree, root extrapolation included), sub-action 1 <-> 2."""
+    coverage, width = [], []
+    for calibrate_on, test_on in ((1, 2), (2, 1)):
+        errors, scale = world[calibrate_on]
+        fitted = fit_strengths(errors, scale)
+        test_errors, test_scale = world[test_on]
+        radii = adaptive_quantiles(errors, scale, fitted)[:, None] * (
+            test_scale[:, None, :] ** fitted[None, :, None])[None]
+        coverage.append((test_errors[None] <= radii).mean(axis=(1, 3)))
+        width.append(radii.mean(axis=(1, 3)))
+    return {"scale": "world frame, fitted (shipped)", "coverage_1_to_2": coverage[0].tolist(),
+            "coverage_2_to_1": coverage[1].tolist(), "width_mm": np.mean(width, axis=0).tolist()}
+
+
 def markdown(result: dict) -> str:
     frames = result["frames"]
     lines = [f"**{result['model']}**: calibrated on S11 sub-action 1, tested on 2, and the reverse (windows "
@@ -102,6 +121,10 @@ def markdown(result: dict) -> str:
                      f"{row['width_mm'][index][i]:.0f}" for i in frames.values()]
             cross = float(np.mean([row["cross_subject_coverage"][index][i] for i in frames.values()]))
             lines.append(f"| {row['scale']} | {row['floor_mm']:g} | " + " | ".join(cells) + f" | {cross:.3f} |")
+        world = result["world"]
+        cells = [f"{world['coverage_1_to_2'][index][i]:.3f} / {world['coverage_2_to_1'][index][i]:.3f}, "
+                 f"{world['width_mm'][index][i]:.0f}" for i in frames.values()]
+        lines.append(f"| {world['scale']}, 32 joints | 4 | " + " | ".join(cells) + " | |")
     return "\n".join(lines)
 
 

@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from model.calibration import calibrate_predictor
+from model.calibration import calibrate_predictor, calibrate_world
 from model.data import default_data_root, get_dataset, load_split
 from model.evaluate import load_predictor
 from model.export import attach_card
@@ -24,8 +24,10 @@ def main(argv: list[str] | None = None) -> None:
     predict, about = load_predictor(args.model)
     card = json.loads(args.model.with_suffix(".json").read_text())
     spec = get_dataset(about["dataset"])
-    sequences = load_split(spec, "val", args.data_root or default_data_root())
-    card["calibration"] = calibrate_predictor(predict, spec, sequences, about["horizon"])
+    root = args.data_root or default_data_root()
+    card["calibration"] = calibrate_predictor(predict, spec, load_split(spec, "val", root), about["horizon"])
+    card["calibration"]["world"] = calibrate_world(predict, card, load_split(spec, "val", root,
+                                                                            representation="world"), about["horizon"])
     attach_card(args.model, card)
     calibration = card["calibration"]
     print(f"{args.model.name}: calibrated on {calibration['calibrated_on']} ({calibration['windows']} windows), "

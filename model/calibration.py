@@ -8,12 +8,14 @@ when windows are exchangeable.
 
 from __future__ import annotations
 
+import json
 import math
 from typing import Callable
 
 import numpy as np
 
 from model.windows import INPUT_FRAMES
+from service.uncertainty import joint_speed, model_frame_scale, world_frame_scale
 
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
 SPEED_STEPS = 5  # the scale: a joint's mean speed over its last 5 observed steps ...
@@ -21,6 +23,7 @@ FLOOR_MM = 4.0  # ... plus 4 mm a frame ...
 STRENGTHS = (0.0, 0.25, 0.5, 0.75, 1.0)  # ... to a power chosen per future frame (0: fixed radii)
 FIT_COVERAGE = 0.9  # the level whose mean radius picks each frame's strength
 CALIBRATION_STRIDE = 5  # a window every 5 frames of every validation recording
+FULL_LAYOUT = {"h36m": "h36m32", "cmu": "cmu38"}  # the full-tree layout of each skeleton (service.frames)
 Scale = Callable[[np.ndarray], np.ndarray]  # observed (windows, frames, joints, 3) mm -> (windows, joints) mm
 
 
@@ -36,8 +39,7 @@ def conformal_quantile(scores: np.ndarray, coverage: float) -> np.ndarray:
 
 def _speed(observed: np.ndarray, frames: int) -> np.ndarray:
     """Mean joint speed over the last `frames` observed steps, mm a frame: (windows, joints)."""
-    steps = np.linalg.norm(np.diff(observed[:, -frames - 1:], axis=1), axis=-1)
-    return steps.mean(axis=1)
+    return joint_speed(observed.reshape(*observed.shape[:2], -1), frames)
 
 
 def make_scale(kind: str, floor_mm: float) -> Scale:
@@ -76,8 +78,8 @@ def coverage_and_width(errors: np.ndarray, scales: np.ndarray, quantiles: np.nda
 
 
 def speed_scale(observed: np.ndarray) -> np.ndarray:
-    """(windows, frames, joints, 3) mm -> (windows, joints): mean speed over the last SPEED_STEPS + FLOOR_MM."""
-    return _speed(observed, SPEED_STEPS) + FLOOR_MM
+    """(windows, frames, joints, 3) mm -> (windows, joints): the service's model-frame scale."""
+    return model_frame_scale(observed.reshape(*observed.shape[:2], -1), SPEED_STEPS, FLOOR_MM)
 
 
 def fit_strengths(errors: np.ndarray, speed: np.ndarray) -> np.ndarray:
@@ -101,7 +103,7 @@ def adaptive_quantiles(errors: np.ndarray, speed: np.ndarray, strengths: np.ndar
     return np.stack([conformal_quantile(scores, c) for c in coverages])
 
 
-def windows_of(sequences: list, horizon: int, stride: int, used: list[int]) -> dict[int, np.ndarray]:
+def windows_of(sequences: list, horizon: int, stride: int, used: list[int] | slice) -> dict[int, np.ndarray]:
     """{sub-action: (windows, 10 + horizon, joints, 3)} over every recording, a window every `stride` frames."""
     length = INPUT_FRAMES + horizon
     by_subaction: dict[int, list[np.ndarray]] = {}
@@ -146,3 +148,43 @@ def calibrate_predictor(predict: Callable[[np.ndarray], np.ndarray], spec, seque
     folders = ",".join(sorted({s.folder for s in sequences}))
     held_out = " (held-out files)" if "val" in spec.holdout_from.values() else ""
     return calibration_card(errors, observed, f"{spec.name} {folders}{held_out}, a window every {stride} frames")
+
+
+def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list,
+                            horizon: int, stride: int = CALIBRATION_STRIDE) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """{sub-action: (errors (windows, horizon, full tree), scales (windows, full tree))} of the service's own
+    world transform (service.frames) around the model, against the recorded world positions, root extrapolation
+    included."""
+    from service.frames import PoseFormat, from_model_frame, to_model_frame
+    from service.registry import ModelCard
+
+    service_card = ModelCard.from_json(json.dumps(card), "calibration")
+    fmt = PoseFormat(layout=FULL_LAYOUT[card["skeleton"]["name"]], frame="world")
+    measured = {}
+    for subaction, windows in windows_of(world_sequences, horizon, stride, slice(None)).items():
+        rows, motions = zip(*(to_model_frame(w[:INPUT_FRAMES], fmt, service_card) for w in windows))
+        rows, motions = np.stack(rows), np.stack(motions)
+        future = np.concatenate([predict(rows[i:i + 512]) for i in range(0, len(rows), 512)])
+        predicted = np.stack([from_model_frame(f, fmt, service_card, m) for f, m in zip(future, motions)])
+        errors = joint_errors(predicted.astype(np.float64), windows[:, INPUT_FRAMES:].astype(np.float64))
+        scale = world_frame_scale(rows, motions, SPEED_STEPS, FLOOR_MM, list(service_card.used_joints),
+                                  service_card.full_tree_joints)
+        measured[subaction] = (errors, scale)
+    return measured
+
+
+def calibrate_world(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list, horizon: int,
+                    stride: int = CALIBRATION_STRIDE) -> dict:
+    """The card's world-frame entry: full-tree radii in the world frame, root extrapolation included."""
+    measured = world_errors_and_scales(predict, card, world_sequences, horizon, stride)
+    errors = np.concatenate([e for e, _ in measured.values()])
+    scale = np.concatenate([s for _, s in measured.values()])
+    strengths = fit_strengths(errors, scale)
+    quantiles = adaptive_quantiles(errors, scale, strengths)
+    return {
+        "definition": f"radius[frame][full-tree joint] = quantile[level][frame][joint] * (the joint's model-frame "
+                      f"mean speed over its last {SPEED_STEPS} observed steps, 0 for joints fixed in the model "
+                      f"frame, + the root's last step, mm, + {FLOOR_MM:g}) ** strength[frame]",
+        "strengths": strengths.tolist(), "coverages": list(COVERAGES), "quantiles": np.round(quantiles, 4).tolist(),
+        "windows": len(errors),
+    }

@@ -18,7 +18,7 @@ from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, lo
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
-from model.calibration import calibrate_predictor
+from model.calibration import calibrate_predictor, calibrate_world
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.mgcn import MGCN, GraphConvLayer
 from model.skeleton import get_skeleton
@@ -162,8 +162,10 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
     card = make_card(name, network, state, validation, parity)
     if sequences is not None:  # radii for "uncertainty" requests: split conformal on the validation windows
-        card["calibration"] = calibrate_predictor(torch_predictor(network, torch.device("cpu")), spec, sequences,
-                                                  network.config.horizon)
+        predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
+        card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
+        world = load_split(spec, "val", data_root or default_data_root(), representation="world")
+        card["calibration"]["world"] = calibrate_world(predict, card, world, horizon)
     attach_card(path, card)
     return path
 

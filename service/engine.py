@@ -57,10 +57,7 @@ class Engine:
             calibration = model.card.calibration
             if calibration is None:
                 raise UnsupportedUncertainty(f"model {model.card.name} has no uncertainty calibration")
-            if fmt.frame == "world":
-                raise UnsupportedUncertainty("radii are calibrated in the model frame; world-frame radii "
-                                             "(root extrapolation included) are not calibrated yet")
-            calibration.check(uncertainty)
+            calibration.check(uncertainty, world=fmt.frame == "world")
         return model, horizon or model.card.horizon
 
     @staticmethod
@@ -78,10 +75,19 @@ class Engine:
         future = await self.batchers[model.card.name].predict(windows)
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
         card = model.card
-        radii = None if uncertainty is None else card.calibration.radii(windows, uncertainty, horizon)
-        return [Forecast(from_model_frame(f[:horizon], fmt, card, m),
-                         None if radii is None else radius_to_client(radii[i], fmt, card))
+        radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
+        return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i])
                 for i, (f, m) in enumerate(zip(future, motions))]
+
+    @staticmethod
+    def _radii(card, windows: np.ndarray, motions: list, fmt: PoseFormat, coverage: float,
+               horizon: int) -> list[np.ndarray]:
+        """Each window's radii in the client's units and layout (the full tree, in the world frame)."""
+        if fmt.frame == "world":
+            radii = card.calibration.world_radii(windows, np.stack([m[-2:] for m in motions]), coverage, horizon,
+                                                 list(card.used_joints), card.full_tree_joints)
+            return [radius_to_client(r, fmt, card, full_tree=True) for r in radii]
+        return [radius_to_client(r, fmt, card) for r in card.calibration.radii(windows, coverage, horizon)]
 
     async def predict_poses(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows_poses: list,
                             uncertainty: float | None = None) -> list[Forecast]:

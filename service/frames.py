@@ -75,10 +75,11 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     return mm.reshape(len(mm), -1).astype(np.float32), motion
 
 
-def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard) -> np.ndarray:
-    """(T, joints) model-frame radii in mm -> (T, joints_out) in the client's units and layout: joints the model
-    does not predict are exact in the model frame (radius 0), twins take their twin's radius."""
-    if fmt.layout != "model":
+def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard, full_tree: bool = False) -> np.ndarray:
+    """(T, joints) radii in mm -> (T, joints_out) in the client's units and layout. Model-frame radii of the
+    model's joints are spread over the full tree where asked: joints the model does not predict are exact in the
+    model frame (radius 0), twins take their twin's radius. World-frame radii come over the full tree already."""
+    if fmt.layout != "model" and not full_tree:
         full = np.zeros((len(radius), card.full_tree_joints))
         full[:, list(card.used_joints)] = radius
         for joint, twin in card.twins.items():

@@ -47,6 +47,13 @@ def load_angles(path: Path, skeleton: Skeleton) -> np.ndarray:
     return rows_to_angles(read_rows(path, skeleton.values_per_frame))
 
 
+def load_world_positions(path: Path, skeleton: Skeleton) -> np.ndarray:
+    """One exp-map file -> (frames, joints, 3) positions in mm at 25 fps with the global motion kept, as a
+    client sending `"frame": "world"` poses would see them."""
+    rows = read_rows(path, skeleton.values_per_frame)[::2]
+    return forward_kinematics(rows, skeleton).astype(np.float32)
+
+
 def load_positions(path: Path, skeleton: Skeleton) -> np.ndarray:
     """One exp-map file -> (frames, joints, 3) float32 positions in mm at 25 fps."""
     return rows_to_positions(read_rows(path, skeleton.values_per_frame), skeleton)

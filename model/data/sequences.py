@@ -10,7 +10,7 @@ from typing import Literal
 
 import numpy as np
 
-from model.data.expmap_text import load_angles, load_positions
+from model.data.expmap_text import load_angles, load_positions, load_world_positions
 from model.skeleton import CMU, H36M, Skeleton
 
 log = logging.getLogger(__name__)
@@ -63,8 +63,8 @@ DATASETS: dict[str, DatasetSpec] = {
 }
 
 
-Representation = Literal["positions", "expmap"]
-LOADERS = {"positions": load_positions, "expmap": load_angles}
+Representation = Literal["positions", "expmap", "world"]  # world: positions with the global motion kept
+LOADERS = {"positions": load_positions, "expmap": load_angles, "world": load_world_positions}
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ class ModelSelection(PoseOptions):
     uncertainty: float | None = Field(
         None, gt=0, lt=1, description="coverage of the radii to return with the frames, e.g. 0.9: each joint lies "
                                       "within its radius with this probability (within the model's calibrated "
-                                      "levels, /v1/models; model frame only)")
+                                      "levels, /v1/models)")
 
 
 class PredictRequest(ModelSelection):

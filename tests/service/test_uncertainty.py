@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.errors import UnsupportedUncertainty
-from service.uncertainty import Calibration
+from service.uncertainty import Calibration, Levels
 from tests.conftest import walking_poses
 
 POSES = walking_poses()
@@ -17,8 +17,8 @@ POSES = walking_poses()
 
 def calibration() -> Calibration:
     quantiles = np.stack([np.full((3, 2), level) for level in (1.0, 2.0, 4.0)])
-    return Calibration(np.array([0.5, 0.8, 0.9]), quantiles, np.array([0.0, 0.5, 1.0]), floor_mm=1.0,
-                       speed_steps=2)
+    return Calibration(Levels(np.array([0.5, 0.8, 0.9]), quantiles, np.array([0.0, 0.5, 1.0])), world=None,
+                       floor_mm=1.0, speed_steps=2)
 
 
 def test_radii_interpolate_between_levels_and_follow_speed():
@@ -33,6 +33,8 @@ def test_radii_interpolate_between_levels_and_follow_speed():
     with pytest.raises(UnsupportedUncertainty) as outside:
         calibration().radii(still, 0.95, 3)
     assert outside.value.details["range"] == [0.5, 0.9]
+    with pytest.raises(UnsupportedUncertainty, match="model frame only"):
+        calibration().check(0.8, world=True)
 
 
 def test_http_predict_batch_and_models_carry_radii(client, registry):
@@ -70,12 +72,9 @@ def test_full_tree_radii_are_zero_where_the_model_frame_is_exact(client, registr
 
 
 @pytest.mark.parametrize("body, code", [({"uncertainty": 0.3}, "unsupported_uncertainty"),
-                                        ({"uncertainty": 1.5}, "invalid_request"),
-                                        ({"uncertainty": 0.9, "frame": "world", "layout": "h36m32"},
-                                         "unsupported_uncertainty")])
+                                        ({"uncertainty": 1.5}, "invalid_request")])
 def test_uncertainty_outside_what_is_calibrated_is_refused_with_the_range(client, body, code):
-    poses = POSES if "layout" not in body else np.zeros((10, 32, 3)) + np.arange(32)[None, :, None]
-    answer = client.post("/v1/predict", json={"poses": poses.tolist(), "horizon": 10, **body})
+    answer = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10, **body})
     assert answer.status_code == 422 and answer.json()["error"]["code"] == code
     if body["uncertainty"] == 0.3:
         assert answer.json()["error"]["details"]["range"] == [0.5, 0.99]
@@ -102,3 +101,23 @@ def test_sessions_and_both_stream_encodings_carry_radii(client):
         assert len(message) == 12 + 4 * (10 * 22 * 3 + 10 * 22)
         radius = np.frombuffer(message, "<f4", offset=12 + 4 * 660).reshape(10, 22)
         np.testing.assert_allclose(radius, direct["radius"], rtol=1e-5)
+
+
+def test_world_frame_radii_cover_the_whole_tree_and_grow_with_root_motion(client, registry):
+    card = registry.models["h36m-small-t10"].card
+    local = np.zeros((10, 32, 3))
+    local[:, list(card.used_joints)] = POSES
+    hips = np.array(card.hips)
+    local[:, hips[1]] = [120.0, 0, 0]  # the hips' direction sets the heading: facing along z
+    local[:, hips[0]] = [-120.0, 0, 0]
+
+    def radius(walk_mm_per_frame: float) -> np.ndarray:
+        world = local + np.array([walk_mm_per_frame, 0, 0]) * np.arange(10)[:, None, None]
+        answer = client.post("/v1/predict", json={"poses": world.tolist(), "horizon": 10, "layout": "h36m32",
+                                                  "frame": "world", "uncertainty": 0.9})
+        assert answer.status_code == 200, answer.text
+        return np.array(answer.json()["radius"])
+
+    standing, walking = radius(0.0), radius(40.0)
+    assert standing.shape == (10, 32) and np.all(standing > 0)  # the root moves too: no joint is exact
+    assert np.all(walking > standing)  # the root extrapolation's error grows with the root's speed
