@@ -37,6 +37,10 @@ def export() -> None:
     _run("mgcn-export", "model.export", ("torch", "onnx", "onnxscript"))
 
 
+def cache() -> None:
+    _run("mgcn-cache", "model.data.cache", ())
+
+
 def calibrate() -> None:
     _run("mgcn-calibrate", "model.calibrate", ("onnx",))
 

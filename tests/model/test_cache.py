@@ -1,0 +1,36 @@
+"""The float16 cache for machines without the raw data: the same recordings, to float16, and a run from it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from model.data import get_dataset, load_split
+from model.data.cache import cached_dataset, load_cached_split, write_cache
+from model.train import main as mgcn_train
+from tests.model.test_train import synthetic_root  # noqa: F401  (the fixture)
+
+
+def test_the_cache_holds_every_split_recording_to_float16(synthetic_root, tmp_path):  # noqa: F811
+    spec = get_dataset("h36m")
+    path = tmp_path / "cache.npz"
+    write_cache(spec, path, synthetic_root)
+    assert cached_dataset(path) == "h36m"
+    for split in ("train", "val"):
+        raw = sorted(load_split(spec, split, synthetic_root, ["walking"]), key=lambda s: (s.folder, s.subaction))
+        cached = sorted(load_cached_split(path, split, ["walking"]), key=lambda s: (s.folder, s.subaction))
+        assert [(s.folder, s.subaction) for s in cached] == [(s.folder, s.subaction) for s in raw]
+        for ours, theirs in zip(cached, raw):
+            np.testing.assert_allclose(ours.frames, theirs.frames, rtol=1e-3, atol=0.5)
+
+
+def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):  # noqa: F811
+    path = tmp_path / "cache.npz"
+    write_cache(get_dataset("h36m"), path, synthetic_root)
+    out = tmp_path / "run"
+    mgcn_train(["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--epochs", "1",
+                "--batch-size", "64", "--stride", "10", "--threads", "1", "--data-cache", str(path),
+                "--data-root", str(tmp_path / "nothing-here"), "--out", str(out)])
+    (record,) = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert record["val_mpjpe_mm"] > 0 and (out / "best.pt").exists()
