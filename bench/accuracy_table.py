@@ -1,0 +1,62 @@
+"""The README's Human3.6M headline table: each model and the peer on S11, srnn8 and 256, 32-joint MPJPE in mm
+with zero velocity in brackets, scored on the same future frames in one run.
+
+    python bench/accuracy_table.py service/models/h36m-small-t10.onnx service/models/h36m-small-t25.onnx
+
+Models may be exported .onnx files or checkpoints (.pt); the peer is ../shared/peers/simlpe's 25-frame graph.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.data import default_data_root, get_dataset, load_sequences  # noqa: E402
+from model.evaluate import load_peer, load_predictor  # noqa: E402
+from model.evaluation import evaluate  # noqa: E402
+from model.metrics import HORIZONS_MS  # noqa: E402
+from model.windows import INPUT_FRAMES  # noqa: E402
+
+PEER = Path(__file__).resolve().parents[2] / "shared" / "peers" / "simlpe" / "simlpe_rollout25.onnx"
+
+
+def rows(paths: list[Path], peer: Path | None, protocols: tuple[str, ...]) -> list[tuple[str, str, dict]]:
+    spec = get_dataset("h36m")
+    sequences = load_sequences(spec, ["S11"], default_data_root())
+    scored = []
+    candidates = [(load_predictor(p), INPUT_FRAMES) for p in paths]
+    if peer is not None and peer.exists():
+        predict, about = load_peer(peer)
+        candidates.append(((predict, {**about, "model": f"siMLPe (peer, {about['observed_frames']} input frames)"}),
+                           about["observed_frames"]))
+    for (predict, about), observed in candidates:
+        results = evaluate(predict, spec, sequences, about["horizon"], protocols, observed)
+        for protocol in protocols:
+            scored.append((about["model"], protocol, results[protocol]["average"]))
+    return scored
+
+
+def markdown(scored: list[tuple[str, str, dict]]) -> str:
+    lines = ["| model | protocol | " + " | ".join(f"{ms} ms" for ms in HORIZONS_MS) + " |",
+             "|---|---|" + "---|" * len(HORIZONS_MS)]
+    for name, protocol, average in scored:
+        model, zero = average["model"]["full"], average["zero_velocity"]["full"]
+        cells = [f"{model[ms]:.1f} ({zero[ms]:.1f})" if ms in model else "–" for ms in HORIZONS_MS]
+        lines.append(f"| {name} | {protocol} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("models", type=Path, nargs="+")
+    parser.add_argument("--peer", type=Path, default=PEER, help="the peer's ONNX graph (skipped if absent)")
+    parser.add_argument("--protocols", nargs="+", default=["srnn8", "256"])
+    args = parser.parse_args()
+    print(markdown(rows(args.models, args.peer, tuple(args.protocols))))
+
+
+if __name__ == "__main__":
+    main()
