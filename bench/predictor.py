@@ -246,7 +246,7 @@ def main() -> None:
             print(f"| {r['model']} | {r['fp32_p50_ms']:.3f} | {r['int8_p50_ms']:.3f} | {r.get('fp32_val_mm', float('nan')):.2f} | "
                   f"{r.get('int8_val_mm', float('nan')):.2f} | {r.get('mpjpe_cost_pct', float('nan')):+.2f}% |")
     if peer:
-        print(f"\n| shipped model | p50 ms | peer graph | peer p50 ms | ratio (budget <= 2x) |\n|---|---|---|---|---|")
+        print("\n| shipped model | p50 ms | peer graph | peer p50 ms | ratio (budget <= 2x) |\n|---|---|---|---|---|")
         for r in peer:
             print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['peer']} | {r['peer_p50_ms']:.3f} | {r['ratio']:.2f}x |")
     if args.json:

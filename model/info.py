@@ -25,7 +25,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-info", description=__doc__)
     parser.add_argument("--skeleton", choices=["h36m", "cmu"], default="h36m")
     args = parser.parse_args(argv)
-    print(f"| preset | horizon | parameters | MFLOP / prediction |\n|---|---|---|---|")
+    print("| preset | horizon | parameters | MFLOP / prediction |\n|---|---|---|---|")
     for preset in PRESETS:
         for horizon in (10, 25):
             c = cost(preset, horizon, args.skeleton)

@@ -9,10 +9,9 @@ import numpy as np
 from model.data import get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split, write_cache
 from model.train import main as mgcn_train
-from tests.model.test_train import synthetic_root  # noqa: F401  (the fixture)
 
 
-def test_the_cache_holds_every_split_recording_to_float16(synthetic_root, tmp_path):  # noqa: F811
+def test_the_cache_holds_every_split_recording_to_float16(synthetic_root, tmp_path):
     spec = get_dataset("h36m")
     path = tmp_path / "cache.npz"
     write_cache(spec, path, synthetic_root)
@@ -25,7 +24,7 @@ def test_the_cache_holds_every_split_recording_to_float16(synthetic_root, tmp_pa
             np.testing.assert_allclose(ours.frames, theirs.frames, rtol=1e-3, atol=0.5)
 
 
-def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):  # noqa: F811
+def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):
     path = tmp_path / "cache.npz"
     write_cache(get_dataset("h36m"), path, synthetic_root)
     out = tmp_path / "run"

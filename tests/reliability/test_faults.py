@@ -6,8 +6,6 @@ import asyncio
 import json
 import time
 
-import numpy as np
-import pytest
 import websockets
 from fastapi.testclient import TestClient
 
