@@ -1,7 +1,10 @@
-"""Reading training checkpoints, and running a network as a numpy predictor (evaluation, export, training)."""
+"""Reading training checkpoints, running a network as a numpy predictor (evaluation, export, training), and
+splitting a checkpoint's weights into parts that travel back from a lent machine."""
 
 from __future__ import annotations
 
+import argparse
+import io
 from pathlib import Path
 from typing import Callable
 
@@ -36,3 +39,56 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
                       for i in range(0, len(observed), batch)]
         return np.concatenate(chunks)
     return predict
+
+
+PART_BYTES = 15 * 2**20  # the device tool brings back files of at most 16 MiB
+
+
+def split_checkpoint(path: Path, folder: Path, part_bytes: int = PART_BYTES) -> list[Path]:
+    """A checkpoint's evaluation weights in float16, in parts small enough to travel back from a lent machine
+    (`paper` is 89 MB in float32); join_checkpoint puts them together again."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    slim = {k: state[k] for k in ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args",
+                                  "val_mpjpe_mm") if k in state}
+    slim["model"] = {k: v.half() if v.is_floating_point() else v for k, v in state["model"].items()}
+    buffer = io.BytesIO()
+    torch.save(slim, buffer)
+    data = buffer.getvalue()
+    folder.mkdir(parents=True, exist_ok=True)
+    parts = []
+    for index, start in enumerate(range(0, len(data), part_bytes)):
+        part = folder / f"{path.stem}.part{index}"
+        part.write_bytes(data[start:start + part_bytes])
+        parts.append(part)
+    return parts
+
+
+def join_checkpoint(parts: list[Path], out: Path) -> Path:
+    """The parts of split_checkpoint -> a checkpoint with float32 weights that load_checkpoint reads."""
+    ordered = sorted(parts, key=lambda p: int(p.suffix.removeprefix(".part")))
+    state = torch.load(io.BytesIO(b"".join(p.read_bytes() for p in ordered)), map_location="cpu", weights_only=False)
+    state["model"] = {k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()}
+    torch.save(state, out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Split a checkpoint's weights (float16) "
+                                     "into parts that a lent machine's 16 MiB file limit lets back, or join them.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    split = commands.add_parser("split")
+    split.add_argument("checkpoint", type=Path)
+    split.add_argument("folder", type=Path)
+    join = commands.add_parser("join")
+    join.add_argument("parts", type=Path, nargs="+")
+    join.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    if args.command == "split":
+        for part in split_checkpoint(args.checkpoint, args.folder):
+            print(part)
+    else:
+        print(join_checkpoint(args.parts, args.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -37,6 +37,10 @@ def export() -> None:
     _run("mgcn-export", "model.export", ("torch", "onnx", "onnxscript"))
 
 
+def checkpoint() -> None:
+    _run("mgcn-checkpoint", "model.checkpoint", ("torch",))
+
+
 def cache() -> None:
     _run("mgcn-cache", "model.data.cache", ())
 

@@ -33,3 +33,22 @@ def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):
                 "--data-root", str(tmp_path / "nothing-here"), "--out", str(out)])
     (record,) = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert record["val_mpjpe_mm"] > 0 and (out / "best.pt").exists()
+
+
+def test_a_checkpoint_split_for_transfer_joins_back_to_the_same_network(tmp_path):
+    import torch
+
+    from model.checkpoint import join_checkpoint, load_checkpoint, split_checkpoint
+    from model.mgcn import MGCN
+    from model.presets import make_config
+
+    config = make_config("small", horizon=10)
+    network = MGCN(config)
+    path = tmp_path / "best.pt"
+    torch.save({"config": config.to_dict(), "dataset": "h36m", "model": network.state_dict(), "epoch": 3}, path)
+    parts = split_checkpoint(path, tmp_path / "parts", part_bytes=200_000)
+    assert len(parts) > 1 and all(p.stat().st_size <= 200_000 for p in parts)
+    joined, state = load_checkpoint(join_checkpoint(list(reversed(parts)), tmp_path / "joined.pt"))
+    assert state["epoch"] == 3
+    for name, value in network.state_dict().items():
+        torch.testing.assert_close(joined.state_dict()[name], value, rtol=1e-3, atol=1e-3)
