@@ -11,11 +11,11 @@ from service import logs
 from service.api.deps import EngineDep
 from service.api.errors import ErrorCode, ServiceError
 from service.api.responses import json_response
-from service.engine import Engine, Forecast
 from service.api.schemas import (
     ErrorBody, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
     SessionCreate, SessionCreated, SessionInfo, SessionPoses,
 )
+from service.engine import Engine, Forecast
 from service.errors import UnknownSession
 from service.frames import PoseFormat
 from service.registry import LoadedModel
