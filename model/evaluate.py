@@ -20,7 +20,8 @@ def metric_labels(skeleton: Skeleton) -> dict[str, str]:
     """What each table reports: MPJPE over the full tree and the used joints (32 and 22 for H3.6M, 38 and 25
     for CMU), mm; or the Euler-angle MAE, rad."""
     return {"full": f"{skeleton.num_joints}-joint (papers' convention), mm",
-            "used": f"{skeleton.num_used} used joints, mm", "mae": "Euler-angle MAE (Martinez et al. 2017), rad"}
+            "used": f"{skeleton.num_used} used joints, mm", "mae": "Euler-angle MAE (Martinez et al. 2017), rad",
+            "fk": f"{skeleton.num_joints}-joint MPJPE of the angles through forward kinematics, mm"}
 
 
 def load_predictor(path: Path) -> tuple[Predictor, dict]:
@@ -44,7 +45,8 @@ def load_predictor(path: Path) -> tuple[Predictor, dict]:
 
     network, state = load_checkpoint(path)
     return torch_predictor(network, torch.device("cpu")), {
-        "horizon": network.config.horizon, "dataset": state["dataset"], "model": str(path)}
+        "horizon": network.config.horizon, "dataset": state["dataset"], "model": str(path),
+        "representation": network.config.representation}
 
 
 def load_peer(path: Path, units: str = "m") -> tuple[Predictor, dict]:
@@ -150,7 +152,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--protocols", nargs="+", choices=PROTOCOLS,
                         help="default: the dataset's (h36m: srnn8 256; cmu: cmu, the official CMU rule)")
     parser.add_argument("--representation", choices=["positions", "expmap"], default="positions",
-                        help="zero velocity only: 'expmap' scores joint angles by Euler MAE (rad), as Table I")
+                        help="for zero velocity: 'expmap' scores joint angles by Euler MAE (rad), as Table I "
+                             "(a model's own representation comes from its checkpoint)")
     parser.add_argument("--data-root", type=Path, default=None)
     parser.add_argument("--json", type=Path, help="write the full results here")
     parser.add_argument("--figure", type=Path, help="write a PNG of a few predicted windows here")
@@ -176,11 +179,11 @@ def main(argv: list[str] | None = None) -> None:
             parser.error("without a model, give --dataset and --horizon for the zero-velocity baseline")
         dataset, horizon, about = args.dataset, args.horizon, {"model": "zero velocity"}
         predict = None
-    if args.representation != "positions" and predict is not None:
-        parser.error("--representation applies to the zero-velocity baseline; the shipped models predict positions")
+    representation = about.get("representation", args.representation)  # a checkpoint says what it predicts
+    if args.figure and representation != "positions":
+        parser.error("--figure draws position models")
     spec = get_dataset(dataset)
     root = args.data_root or default_data_root()
-    representation = args.representation
     sequences = (load_sequences(spec, [args.folder], root, representation=representation) if args.folder
                  else load_split(spec, "val", root, representation=representation))
     if not sequences:

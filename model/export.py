@@ -149,6 +149,9 @@ def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequenc
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
                       preset: str | None = None) -> Path:
     network, state = load_checkpoint(checkpoint)
+    if network.config.representation != "positions":
+        raise SystemExit(f"{checkpoint}: the service serves position models; exporting angle models comes with "
+                         "their serving (forward kinematics in the service)")
     state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
     name = name or f"{state['dataset']}-{state['preset']}-t{network.config.horizon}"
     out_dir.mkdir(parents=True, exist_ok=True)

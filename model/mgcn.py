@@ -17,13 +17,14 @@ live inside the graph that gets exported.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from model.dct import dct_matrix, padding_indices
 from model.presets import MGCNConfig
-from model.skeleton import Skeleton, get_skeleton
+from model.skeleton import Skeleton, get_angle_nodes, get_skeleton
 
 MM_PER_UNIT = 1000.0  # the network computes in metres: keeps tanh out of saturation on mm inputs
 SCALES = ("s1", "s2", "s3")
@@ -132,16 +133,35 @@ class ComponentMean(nn.Module):
         return self.matrix @ x
 
 
+@dataclass(frozen=True)
+class NodeLayout:
+    """The s1 graph's nodes and each s2/s3 component's s1 nodes: the used joints' coordinates for positions,
+    the moving exp-map dimensions for angles; `unit` is what one network unit is in input units."""
+
+    nodes: int
+    components: dict[str, list[list[int]]]
+    unit: float
+
+
+def node_layout(skeleton: Skeleton, representation: str) -> NodeLayout:
+    if representation == "positions":
+        components = {"s2": skeleton.components_s2, "s3": skeleton.components_s3}
+        return NodeLayout(3 * skeleton.num_used,
+                          {s: [_coordinate_nodes(m) for m in maps] for s, maps in components.items()}, MM_PER_UNIT)
+    angles = get_angle_nodes(skeleton.name)
+    return NodeLayout(len(angles.dims), {"s2": angles.component_nodes(angles.components_s2),
+                                         "s3": angles.component_nodes(angles.components_s3)}, 1.0)
+
+
 class SingleScaleTransform(nn.Module):
     """STM: joints -> components (`down`, on DCT inputs) and components -> joints (`up`, on features)."""
 
-    def __init__(self, skeleton: Skeleton, config: MGCNConfig) -> None:
+    def __init__(self, layout: NodeLayout, config: MGCNConfig) -> None:
         super().__init__()
-        joints = 3 * skeleton.num_used
-        components = {"s2": skeleton.components_s2, "s3": skeleton.components_s3}
+        joints = layout.nodes
         down: dict[str, Groups] = {
-            scale: [(_coordinate_nodes(members), _coordinate_nodes((c,))) for c, members in enumerate(maps)]
-            for scale, maps in components.items()
+            scale: [(nodes, _coordinate_nodes((c,))) for c, nodes in enumerate(groups)]
+            for scale, groups in layout.components.items()
         }
 
         def component_map(source_nodes: int, target_nodes: int, groups: Groups) -> nn.Module:
@@ -237,11 +257,11 @@ class MGCN(nn.Module):
     def __init__(self, config: MGCNConfig) -> None:
         super().__init__()
         self.config = config
-        skeleton = get_skeleton(config.skeleton)
+        layout = node_layout(get_skeleton(config.skeleton), config.representation)
+        self.unit = layout.unit
         frames, features = config.sequence_frames, config.feature_dim
-        nodes = {"s1": 3 * skeleton.num_used, "s2": 3 * len(skeleton.components_s2),
-                 "s3": 3 * len(skeleton.components_s3)}
-        self.stm = SingleScaleTransform(skeleton, config)
+        nodes = {"s1": layout.nodes, **{s: 3 * len(groups) for s, groups in layout.components.items()}}
+        self.stm = SingleScaleTransform(layout, config)
         self.encode = nn.ModuleDict({s: GraphConvLayer(nodes[s], frames, features, config.dropout) for s in SCALES})
         self.sim = nn.ModuleList([ScaleInteraction(nodes, config) for _ in range(config.sim_stacks)])
         self.decoder = CoarseToFineDecoder(nodes["s1"], config)
@@ -266,12 +286,12 @@ class MGCN(nn.Module):
         of a metre would carry millimetres of rounding error; only the residual network runs in bf16.
         """
         with torch.autocast(observed_mm.device.type, enabled=False):
-            padded = observed_mm.float().index_select(1, self.padding) / MM_PER_UNIT
+            padded = observed_mm.float().index_select(1, self.padding) / self.unit
             coefficients = (self.dct @ padded).transpose(1, 2)  # (batch, nodes, frames)
         h = self.features(coefficients)
         residual = self.decoder(h["s1"], self.stm.up["s2"](h["s2"]), self.stm.up["s3"](h["s3"]))
         with torch.autocast(observed_mm.device.type, enabled=False):
-            return (self.idct @ (coefficients + residual.float()).transpose(1, 2)) * MM_PER_UNIT  # global residual
+            return (self.idct @ (coefficients + residual.float()).transpose(1, 2)) * self.unit  # global residual
 
     def forward(self, observed_mm: torch.Tensor) -> torch.Tensor:
         """(batch, input_frames, J*3) mm -> (batch, horizon, J*3) mm: the contract export and service rely on."""

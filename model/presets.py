@@ -12,6 +12,7 @@ from model.windows import INPUT_FRAMES
 @dataclass(frozen=True)
 class MGCNConfig:
     skeleton: str = "h36m"
+    representation: Literal["positions", "expmap"] = "positions"  # joint positions (mm) or joint angles (rad)
     input_frames: int = INPUT_FRAMES
     horizon: int = 10  # predicted frames at 25 fps: 10 (400 ms) or 25 (1 s)
     feature_dim: int = 256

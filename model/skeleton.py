@@ -165,3 +165,41 @@ def get_skeleton(name: str) -> Skeleton:
         return SKELETONS[name]
     except KeyError:
         raise ValueError(f"unknown skeleton {name!r}; known: {sorted(SKELETONS)}") from None
+
+
+@dataclass(frozen=True)
+class AngleNodes:
+    """An angle model's nodes: the exp-map dimensions that move in the training data (the others are constant),
+    with the joints they rotate grouped into s2/s3 components like the positions' components."""
+
+    joints: tuple[int, ...]  # full-tree joints with a moving rotation
+    dims: tuple[int, ...]  # exp-map row columns (3 + 3 * joint + axis) that move, in node order
+    components_s2: tuple[tuple[int, ...], ...]  # positions in `joints`
+    components_s3: tuple[tuple[int, ...], ...]
+
+    def component_nodes(self, components: tuple[tuple[int, ...], ...]) -> list[list[int]]:
+        """Each component's node indices: the dims of its joints."""
+        joint_of_node = [(d - 3) // 3 for d in self.dims]
+        return [[n for n, joint in enumerate(joint_of_node) if joint in {self.joints[m] for m in members}]
+                for members in components]
+
+
+# Human3.6M: the 48 moving dims of 20 joints ("20 joints with non-zero angles", Zhou et al.), measured as
+# std >= 1e-4 over S1, S6, S7, S8 and S9 with the global dims zeroed, as LTD and MGCN's code select them.
+ANGLE_NODES = {
+    "h36m": AngleNodes(
+        joints=(1, 2, 3, 4, 6, 7, 8, 9, 11, 12, 13, 14, 16, 17, 18, 19, 24, 25, 26, 27),
+        dims=(6, 7, 8, 9, 12, 13, 14, 15, 21, 22, 23, 24, 27, 28, 29, 30, 36, 37, 38, 39, 40, 41, 42, 43, 44, 45,
+              46, 47, 51, 52, 53, 54, 55, 56, 57, 60, 61, 62, 75, 76, 77, 78, 79, 80, 81, 84, 85, 86),
+        # right leg, left leg, spine to head, left arm, right arm: two joints each at s2, four at s3
+        components_s2=((0, 1), (2, 3), (4, 5), (6, 7), (8, 9), (10, 11), (12, 13), (14, 15), (16, 17), (18, 19)),
+        components_s3=((0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12, 13, 14, 15), (16, 17, 18, 19)),
+    ),
+}
+
+
+def get_angle_nodes(name: str) -> AngleNodes:
+    try:
+        return ANGLE_NODES[name]
+    except KeyError:
+        raise ValueError(f"no angle nodes for skeleton {name!r} yet; known: {sorted(ANGLE_NODES)}") from None

@@ -18,7 +18,7 @@ from tqdm import tqdm
 from model.checkpoint import read_checkpoint, torch_predictor
 from model.data import default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
-from model.evaluation import evaluate
+from model.evaluation import Scorer, evaluate, scorer
 from model.mgcn import MGCN
 from model.presets import PRESETS, make_config
 from model.training import (PRECISION_CHOICES, Augmenter, Recipe, WeightAverage, make_optimizer, make_train_step,
@@ -38,6 +38,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--dataset", choices=["h36m", "cmu"], default="h36m")
     parser.add_argument("--horizon", type=int, choices=[10, 25], default=10, help="future frames to predict")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small")
+    parser.add_argument("--representation", choices=["positions", "expmap"], default="positions",
+                        help="joint positions (MPJPE loss) or joint angles as exp-maps (the paper's MAE loss)")
     parser.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
                         help="config override, e.g. stm=mean, cross_scale=false, decoder=parallel")
     parser.add_argument("--epochs", type=int, default=None,
@@ -89,9 +91,10 @@ def _parse_override(text: str) -> tuple[str, object]:
     return name, value
 
 
-def _stack_used(sequences, used: list[int]) -> tuple[torch.Tensor, list[int]]:
-    """All sequences' used joints as one (frames, J*3) tensor, plus each sequence's first row."""
-    parts = [s.frames[:, used].reshape(len(s.frames), -1) for s in sequences]
+def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
+    """All sequences' network nodes (used joints' coordinates, or moving angle dims) as one (frames, nodes)
+    float32 tensor, plus each sequence's first row."""
+    parts = [measure.observe(s.frames[None], len(s.frames))[0].astype(np.float32) for s in sequences]
     offsets = np.cumsum([0] + [len(p) for p in parts[:-1]]).tolist()
     return torch.from_numpy(np.concatenate(parts)), offsets
 
@@ -125,9 +128,14 @@ def schedule_factor(kind: str, step: int, steps_per_epoch: int, args: argparse.N
     return 0.5 * (1.0 + math.cos(math.pi * min(1.0, epochs_done / args.epochs)))
 
 
-def validation_score(results: dict, protocol: str) -> float:
-    """The selection metric: the validation protocol's average over actions and horizons, used joints, mm."""
-    average = results[protocol]["average"]["model"]["used"]
+# The selection metric per representation: used-joint MPJPE (mm) or Euler MAE (rad); and the 32-joint one logged
+SELECTED = {"positions": "used", "expmap": "mae"}
+LOGGED = {"positions": "full", "expmap": "mae"}
+
+
+def validation_score(results: dict, protocol: str, representation: str = "positions") -> float:
+    """The validation protocol's average over actions and horizons of the selection metric."""
+    average = results[protocol]["average"]["model"][SELECTED[representation]]
     return float(np.mean(list(average.values())))
 
 
@@ -147,21 +155,26 @@ def train(args: argparse.Namespace) -> Path:
         state, preset = None, args.preset
         args.epochs = args.epochs or DEFAULT_EPOCHS
         overrides = dict(_parse_override(o) for o in args.override)
-        config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon, **overrides)
+        config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon,
+                             representation=args.representation, **overrides)
         log_path.unlink(missing_ok=True)
 
+    representation = config.representation
+    if representation == "expmap" and args.mirror:
+        raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
     if args.data_cache is not None:  # a machine without the raw data: the float16 cache of mgcn-cache
+        if representation != "positions":
+            raise SystemExit("the data cache holds positions; train an angle model from the raw data")
         if cached_dataset(args.data_cache) != spec.name:
             raise SystemExit(f"{args.data_cache} caches {cached_dataset(args.data_cache)}, not {spec.name}")
         train_sequences = load_cached_split(args.data_cache, "train", args.actions)
         val_sequences = load_cached_split(args.data_cache, "val")
     else:
         root = args.data_root or default_data_root()
-        train_sequences = load_split(spec, "train", root, args.actions)
-        val_sequences = load_split(spec, "val", root)
+        train_sequences = load_split(spec, "train", root, args.actions, representation)
+        val_sequences = load_split(spec, "val", root, representation=representation)
     args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
-    used = list(spec.skeleton.used_joints)
-    frames, offsets = _stack_used(train_sequences, used)
+    frames, offsets = _stack_nodes(train_sequences, scorer(spec, representation))
     frames = frames.to(device)
     length = config.sequence_frames
     windows = training_windows(train_sequences, length, args.stride)
@@ -224,15 +237,20 @@ def train(args: argparse.Namespace) -> Path:
                     stopped_early = True
                     break
         validation = (spec.validation_protocol,)
-        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation)
-        score = validation_score(results, spec.validation_protocol)
+        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
+                           representation=representation)
+        score = validation_score(results, spec.validation_protocol, representation)
         seconds = elapsed_before + time.monotonic() - started
-        record = {"epoch": epoch, "train_loss_mm": total / max(count, 1), "val_mpjpe_mm": score,
-                  "val_by_ms": results[spec.validation_protocol]["average"]["model"]["full"], "lr": optimizer.param_groups[0]["lr"],
+        key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
+        record = {"epoch": epoch, "train_loss_" + key.rsplit("_", 1)[1]: total / max(count, 1), key: score,
+                  "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
+                  "lr": optimizer.param_groups[0]["lr"],
                   "seconds": round(seconds, 1), "complete": not stopped_early}
         if average is not None:  # what the average gains over the live weights, measured every epoch
-            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation)
-            record["val_live_mpjpe_mm"] = validation_score(live, spec.validation_protocol)
+            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
+                            representation=representation)
+            record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
+                                                                         representation)
         with log_path.open("a") as log:
             log.write(json.dumps(record) + "\n")
         print(json.dumps(record))
@@ -252,7 +270,7 @@ def train(args: argparse.Namespace) -> Path:
         }
         if score < best_score:
             best_score = score
-            torch.save({**weights, "val_mpjpe_mm": score}, best_path)
+            torch.save({**weights, key: score}, best_path)
         torch.save(resumable, last_path)
         if stopped_early:
             print(f"stopped after the {args.max_minutes}-minute budget; resume with --resume")

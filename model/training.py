@@ -77,6 +77,19 @@ def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: 
     return loss
 
 
+def angle_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0) -> torch.Tensor:
+    """The paper's Eq. 10 for angles: the mean absolute error over every frame and dimension (radians), plus
+    optionally that of the frame-to-frame differences."""
+    predicted = predicted.float()
+    loss = (predicted - target).abs().mean()
+    if velocity_weight:
+        loss = loss + velocity_weight * (predicted.diff(dim=1) - target.diff(dim=1)).abs().mean()
+    return loss
+
+
+LOSSES = {"positions": motion_loss, "expmap": angle_loss}
+
+
 class Augmenter:
     """Random time reversal and left/right mirroring of (batch, frames, J*3) windows."""
 
@@ -93,13 +106,14 @@ class Augmenter:
         if not self.active:
             return windows
         batch = len(windows)
-        joints = windows.unflatten(-1, (-1, 3))
         reverse = (torch.rand(batch, generator=generator) < self.recipe.reverse_probability).to(windows.device)
         mirror = (torch.rand(batch, generator=generator) < self.recipe.mirror_probability).to(windows.device)
-        joints = torch.where(reverse[:, None, None, None], joints.flip(1), joints)
+        windows = torch.where(reverse[:, None, None], windows.flip(1), windows)
+        if not self.recipe.mirror_probability:  # angles are never mirrored (positions only)
+            return windows
+        joints = windows.unflatten(-1, (-1, 3))
         mirrored = joints[:, :, self.mirror] * self.lateral_flip
-        joints = torch.where(mirror[:, None, None, None], mirrored, joints)
-        return joints.flatten(-2)
+        return torch.where(mirror[:, None, None, None], mirrored, joints).flatten(-2)
 
 
 def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: Recipe,
@@ -107,11 +121,12 @@ def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: 
     """windows (batch, input_frames + horizon, J*3) mm -> the loss after one clipped optimiser step."""
     observed_frames = model.config.input_frames
     device_type = next(model.parameters()).device.type
+    loss = LOSSES[model.config.representation]
 
     def loss_of(windows: torch.Tensor) -> torch.Tensor:
         with torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             predicted = model.forward_sequence(windows[:, :observed_frames])
-        return motion_loss(predicted, windows, recipe.velocity_weight)
+        return loss(predicted, windows, recipe.velocity_weight)
 
     forward = torch.compile(loss_of, dynamic=False) if compile else loss_of
     parameters = [p for p in model.parameters() if p.requires_grad]

@@ -48,3 +48,24 @@ def test_resume_lr_rescales_the_rest_of_the_schedule_across_later_resumes(synthe
     mgcn_train(common + ["--epochs", "3", "--resume"])  # a later resume keeps the rescaled schedule
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [r["lr"] for r in log] == pytest.approx([5e-4, 1e-4 * 0.96, 1e-4 * 0.96])
+
+
+def test_an_angle_model_trains_on_exp_maps_and_is_scored_by_mae_and_fk(synthetic_root, tmp_path, capsys):
+    out = tmp_path / "angles"
+    mgcn_train(["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--representation", "expmap",
+                "--actions", "walking", "--epochs", "1", "--batch-size", "64", "--stride", "10", "--mirror", "0",
+                "--threads", "1", "--data-root", str(synthetic_root), "--out", str(out)])
+    (record,) = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert record["val_mae_rad"] > 0 and "train_loss_rad" in record
+    results_path = tmp_path / "eval.json"
+    mgcn_eval([str(out / "best.pt"), "--folder", "S11", "--data-root", str(synthetic_root), "--protocols", "srnn8",
+               "--json", str(results_path)])
+    walking = json.loads(results_path.read_text())["results"]["srnn8"]["walking"]
+    assert set(walking["model"]) == {"mae", "fk"} and walking["model"]["mae"]["80"] > 0
+    assert "Euler-angle MAE" in capsys.readouterr().out
+
+
+def test_an_angle_model_refuses_mirroring(synthetic_root, tmp_path):
+    with pytest.raises(SystemExit, match="mirroring"):
+        mgcn_train(["--dataset", "h36m", "--horizon", "10", "--representation", "expmap", "--mirror", "0.5",
+                    "--data-root", str(synthetic_root), "--out", str(tmp_path / "run")])
