@@ -1,0 +1,84 @@
+"""The paper's Table V: the four variants trained with the same preset, budget and seed, as angle models
+scored by MPJPE through forward kinematics (S11, 15-action average, 32-joint, mm), beside the paper's rows.
+
+    python bench/ablation.py run --minutes 60      # trains the four variants one after another, then prints
+    python bench/ablation.py table                 # the table of what was recorded
+
+Each variant: `small`, T=10, angles (`--representation expmap`), seed 0, one thread, the same wall-clock
+budget. Results go to bench/results/ablation.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.data import get_dataset, load_split  # noqa: E402
+from model.evaluate import load_predictor  # noqa: E402
+from model.evaluation import evaluate  # noqa: E402
+from model.train import main as mgcn_train  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "ablation.jsonl"
+VARIANTS = {"w/o STM": ["stm=mean"], "w/o CS-B": ["cross_scale=false"],
+            "w/o coarse-to-fine decoder": ["decoder=parallel"], "with all": []}
+PAPER = {"w/o STM": (13.1, 26.8, 52.9, 63.5), "w/o CS-B": (12.6, 25.8, 51.9, 63.1),
+         "w/o coarse-to-fine decoder": (12.9, 25.9, 52.1, 63.1), "with all": (12.5, 25.5, 50.8, 61.8)}
+HORIZONS = ("80", "160", "320", "400")
+PROTOCOL = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--representation", "expmap",
+            "--seed", "0", "--threads", "1", "--epochs", "40", "--schedule", "cosine", "--ema", "0.999",
+            "--reverse", "0.5"]
+
+
+def train_and_score(name: str, overrides: list[str], minutes: float, runs: Path) -> dict:
+    out = runs / name.replace(" ", "_").replace("/", "")
+    flags = [f for o in overrides for f in ("--override", o)]
+    mgcn_train(PROTOCOL + ["--max-minutes", str(minutes), "--out", str(out)] + flags)
+    predict, about = load_predictor(out / "best.pt")
+    spec = get_dataset("h36m")
+    results = evaluate(predict, spec, load_split(spec, "val", representation="expmap"), 10, ("srnn8", "256"),
+                       representation="expmap")
+    row = {"variant": name, "overrides": overrides, "minutes": minutes,
+           **{p: {k: results[p]["average"]["model"][k] for k in ("fk", "mae")} for p in ("srnn8", "256")}}
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    with RESULTS.open("a") as file:
+        file.write(json.dumps(row) + "\n")
+    return row
+
+
+def table() -> str:
+    rows = [json.loads(line) for line in RESULTS.read_text().splitlines()] if RESULTS.exists() else []
+    lines = ["| variant | ours srnn8 80 / 160 / 320 / 400 | ours 256 | paper (S5) |", "|---|---|---|---|"]
+    for row in rows:
+        ours = [" / ".join(f"{row[p]['fk'][ms]:.1f}" for ms in HORIZONS) for p in ("srnn8", "256")]
+        paper = " / ".join(f"{v:.1f}" for v in PAPER[row["variant"]])
+        lines.append(f"| {row['variant']} | {ours[0]} | {ours[1]} | {paper} |")
+    if rows:
+        ours_order = sorted(rows, key=lambda r: np.mean([r["256"]["fk"][ms] for ms in HORIZONS]))
+        paper_order = sorted(PAPER, key=lambda v: np.mean(PAPER[v]))
+        lines.append(f"\nranking, best first: ours (256) {[r['variant'] for r in ours_order]}; "
+                     f"paper {paper_order}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser("run", help="train and score the four variants")
+    run.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of each variant")
+    run.add_argument("--runs", type=Path, default=Path("runs/ablation"))
+    commands.add_parser("table")
+    args = parser.parse_args(argv)
+    if args.command == "run":
+        for name, overrides in VARIANTS.items():
+            train_and_score(name, overrides, args.minutes, args.runs)
+    print(table())
+
+
+if __name__ == "__main__":
+    main()
