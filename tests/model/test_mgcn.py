@@ -7,9 +7,9 @@ import torch
 
 from model import build_model
 from model.info import cost
-from model.mgcn import CROSS_SCALE_WEIGHTS, SCALES, ComponentMLP
+from model.mgcn import CROSS_SCALE_WEIGHTS, MGCN, SCALES, ComponentMLP, node_layout
 from model.presets import make_config
-from model.skeleton import get_skeleton
+from model.skeleton import get_angle_nodes, get_skeleton
 
 ABLATIONS = [{"stm": "mean"}, {"cross_scale": False}, {"decoder": "parallel"}]
 
@@ -181,3 +181,16 @@ def test_dct_inside_the_network_is_the_orthonormal_dct_ii():
     ], dtype=torch.float64)
     torch.testing.assert_close(network.dct.double() @ signal, expected, rtol=1e-5, atol=1e-5)
     torch.testing.assert_close(network.idct.double() @ expected, signal, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("skeleton", ["h36m", "cmu"])
+def test_angle_nodes_partition_into_components_that_rotate_whole_joints(skeleton):
+    angles = get_angle_nodes(skeleton)
+    layout = node_layout(get_skeleton(skeleton), "expmap")
+    assert layout.nodes == len(angles.dims) == len(set(angles.dims)) and layout.unit == 1.0
+    assert {(d - 3) // 3 for d in angles.dims} == set(angles.joints)  # every joint has a moving dim
+    for scale in ("s2", "s3"):
+        nodes = sorted(n for group in layout.components[scale] for n in group)
+        assert nodes == list(range(layout.nodes)), scale  # the components cover each node exactly once
+    model = MGCN(make_config("small", skeleton=skeleton, representation="expmap")).eval()
+    assert model(torch.zeros(2, 10, layout.nodes)).shape == (2, 10, layout.nodes)
