@@ -118,15 +118,18 @@ class ComponentMLP(nn.Module):
 
 
 class ComponentMean(nn.Module):
-    """Table V's ablation of STM: components are the mean of their joints, split back by copying."""
+    """Table V's ablation of STM: each component node is the mean of its joints' nodes on the same axis (x, y, z
+    of a position, or of a rotation), split back by copying."""
 
-    def __init__(self, source_nodes: int, target_nodes: int, groups: Groups) -> None:
+    def __init__(self, groups: Groups, source_axes: list[int], target_axes: list[int]) -> None:
         super().__init__()
-        matrix = torch.zeros(target_nodes, source_nodes)
+        matrix = torch.zeros(len(target_axes), len(source_axes))
         for sources, targets in groups:
             for axis in range(3):
-                src, dst = sources[axis::3], targets[axis::3]
-                matrix[torch.tensor(dst)[:, None], torch.tensor(src)[None, :]] = 1.0 / len(src)
+                src = [n for n in sources if source_axes[n] == axis]
+                dst = [n for n in targets if target_axes[n] == axis]
+                if src and dst:
+                    matrix[torch.tensor(dst)[:, None], torch.tensor(src)[None, :]] = 1.0 / len(src)
         self.register_buffer("matrix", matrix)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -140,17 +143,20 @@ class NodeLayout:
 
     nodes: int
     components: dict[str, list[list[int]]]
+    axes: list[int]  # each s1 node's axis (x, y or z of a position or a rotation)
     unit: float
 
 
 def node_layout(skeleton: Skeleton, representation: str) -> NodeLayout:
     if representation == "positions":
         components = {"s2": skeleton.components_s2, "s3": skeleton.components_s3}
-        return NodeLayout(3 * skeleton.num_used,
-                          {s: [_coordinate_nodes(m) for m in maps] for s, maps in components.items()}, MM_PER_UNIT)
+        nodes = 3 * skeleton.num_used
+        return NodeLayout(nodes, {s: [_coordinate_nodes(m) for m in maps] for s, maps in components.items()},
+                          [n % 3 for n in range(nodes)], MM_PER_UNIT)
     angles = get_angle_nodes(skeleton.name)
     return NodeLayout(len(angles.dims), {"s2": angles.component_nodes(angles.components_s2),
-                                         "s3": angles.component_nodes(angles.components_s3)}, 1.0)
+                                         "s3": angles.component_nodes(angles.components_s3)},
+                      [d % 3 for d in angles.dims], 1.0)
 
 
 class SingleScaleTransform(nn.Module):
@@ -158,19 +164,19 @@ class SingleScaleTransform(nn.Module):
 
     def __init__(self, layout: NodeLayout, config: MGCNConfig) -> None:
         super().__init__()
-        joints = layout.nodes
         down: dict[str, Groups] = {
             scale: [(nodes, _coordinate_nodes((c,))) for c, nodes in enumerate(groups)]
             for scale, groups in layout.components.items()
         }
 
-        def component_map(source_nodes: int, target_nodes: int, groups: Groups) -> nn.Module:
+        def component_map(source_axes: list[int], target_axes: list[int], groups: Groups) -> nn.Module:
             if config.stm == "mean":
-                return ComponentMean(source_nodes, target_nodes, groups)
-            return ComponentMLP(source_nodes, target_nodes, groups, config.stm_hidden)
+                return ComponentMean(groups, source_axes, target_axes)
+            return ComponentMLP(len(source_axes), len(target_axes), groups, config.stm_hidden)
 
-        self.down = nn.ModuleDict({s: component_map(joints, 3 * len(g), g) for s, g in down.items()})
-        self.up = nn.ModuleDict({s: component_map(3 * len(g), joints, [(t, src) for src, t in g])
+        component_axes = {s: [0, 1, 2] * len(g) for s, g in down.items()}
+        self.down = nn.ModuleDict({s: component_map(layout.axes, component_axes[s], g) for s, g in down.items()})
+        self.up = nn.ModuleDict({s: component_map(component_axes[s], layout.axes, [(t, src) for src, t in g])
                                  for s, g in down.items()})
 
     def scales(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -194,3 +194,15 @@ def test_angle_nodes_partition_into_components_that_rotate_whole_joints(skeleton
         assert nodes == list(range(layout.nodes)), scale  # the components cover each node exactly once
     model = MGCN(make_config("small", skeleton=skeleton, representation="expmap")).eval()
     assert model(torch.zeros(2, 10, layout.nodes)).shape == (2, 10, layout.nodes)
+
+
+def test_the_mean_ablation_averages_each_axis_of_a_component_for_angles_too():
+    layout = node_layout(get_skeleton("h36m"), "expmap")
+    model = MGCN(make_config("small", representation="expmap", stm="mean"))
+    down = model.stm.down["s2"].matrix
+    for component, nodes in enumerate(layout.components["s2"]):
+        for axis in range(3):
+            row = down[3 * component + axis]
+            same_axis = [n for n in nodes if layout.axes[n] == axis]
+            assert set(row.nonzero().flatten().tolist()) == set(same_axis)  # only its own joints, this axis
+            assert (not same_axis) or torch.isclose(row.sum(), torch.tensor(1.0))
