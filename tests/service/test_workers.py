@@ -30,13 +30,17 @@ def test_two_workers_share_sessions_and_metrics_and_drain_on_sigterm(start_serve
         assert httpx.post(f"{base}/v1/sessions/{session_id}/poses", json={"poses": [pose.tolist()]}).status_code == 200
     answer = httpx.post(f"{base}/v1/sessions/{session_id}/poses", json={"poses": [poses[-1].tolist()]}).json()
     np.testing.assert_allclose(np.array(answer["prediction"]["frames"]).reshape(10, -1), reference, atol=1e-3)
-    for _ in range(20):
-        httpx.get(f"{base}/v1/models")
-    served_by = {path.stem.rsplit("_", 1)[1] for path in metrics_dir.glob("counter_*.db")}
-    assert len(served_by) == 2  # both workers answered requests
+    def served_by() -> set[str]:
+        return {path.stem.rsplit("_", 1)[1] for path in metrics_dir.glob("counter_*.db")}
+
+    asked = 0
+    while len(served_by()) < 2 and asked < 500:  # the kernel hands each connection to whichever worker
+        httpx.get(f"{base}/v1/models")         # accepts first: ask until both did
+        asked += 1
+    assert len(served_by()) == 2  # both workers answered requests
     text = httpx.get(f"{base}/metrics").text  # any worker reports every worker's counts
     assert metric_value(text, "mgcn_requests_total", route="/v1/sessions/{session_id}/poses", status="200") == 10
-    assert metric_value(text, "mgcn_requests_total", route="/v1/models", status="200") >= 20
+    assert metric_value(text, "mgcn_requests_total", route="/v1/models", status="200") == asked
 
     assert stream_then_sigterm(process, port, poses) == 1001
     assert process.wait(timeout=30) == 0
