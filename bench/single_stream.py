@@ -29,6 +29,7 @@ from service.registry import ModelRegistry  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
 POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
+PACE_PER_S = 100  # poses a second on the stream: the service allows 200 (MGCN_WS_MAX_MESSAGES_PER_S)
 
 
 def median_ms(call, repeats: int) -> float:
@@ -62,7 +63,7 @@ def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tup
 
 
 async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int) -> float:
-    """p50 of pose sent -> its prediction received, one binary stream, each pose sent once the last answer is in."""
+    """p50 of pose sent -> its prediction received, one binary stream, each pose sent 10 ms after the last answer."""
     poses = window.reshape(10, -1).astype("<f4")
     async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream") as ws:
         await ws.send(json.dumps({"type": "hello", "model": model_name, "horizon": 10, "encoding": "f32"}))
@@ -71,6 +72,7 @@ async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int
             await ws.send(POSE.pack(seq) + poses[seq].tobytes())
         times = []
         for seq in range(9, 9 + repeats):
+            await asyncio.sleep(1 / PACE_PER_S)  # under the server's per-connection message rate
             started = time.perf_counter()
             await ws.send(POSE.pack(seq) + poses[seq % 10].tobytes())
             message = await ws.recv()

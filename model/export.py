@@ -25,7 +25,9 @@ from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES
 
 OPSET = 17
-PARITY_LIMIT_MM = 0.01
+# onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
+# reaches about 1e-5 of a metre; anything near a millimetre would be a wrong graph
+PARITY_LIMIT_MM = 0.05
 
 
 class FoldedNorm(nn.Module):
@@ -159,9 +161,11 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     spec = get_dataset(state["dataset"])
     sequences = validation_sequences(spec, data_root)
     validation = None if sequences is None else validation_summary(network, spec, sequences)
-    export_onnx(network, path)
-    parity = parity_mm(network, path, _parity_windows(spec, sequences))
+    draft = path.with_name(f".{path.name}.draft")  # the model folder only ever holds finished, carded models
+    export_onnx(network, draft)
+    parity = parity_mm(network, draft, _parity_windows(spec, sequences))
     if parity > PARITY_LIMIT_MM:
+        draft.unlink()
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
     card = make_card(name, network, state, validation, parity)
     if sequences is not None:  # radii for "uncertainty" requests: split conformal on the validation windows
@@ -169,7 +173,9 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")
         card["calibration"]["world"] = calibrate_world(predict, card, world, horizon)
-    attach_card(path, card)
+    attach_card(draft, card)
+    draft.replace(path)
+    draft.with_suffix(".json").replace(path.with_suffix(".json"))
     return path
 
 
