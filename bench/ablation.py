@@ -11,7 +11,6 @@ budget. Results go to bench/results/ablation.jsonl.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -19,6 +18,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.records import append_row, read_rows  # noqa: E402
 from model.data import get_dataset, load_split  # noqa: E402
 from model.evaluate import load_predictor  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
@@ -45,14 +45,11 @@ def train_and_score(name: str, overrides: list[str], minutes: float, runs: Path)
                        representation="expmap")
     row = {"variant": name, "overrides": overrides, "minutes": minutes,
            **{p: {k: results[p]["average"]["model"][k] for k in ("fk", "mae")} for p in ("srnn8", "256")}}
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    with RESULTS.open("a") as file:
-        file.write(json.dumps(row) + "\n")
-    return row
+    return append_row(RESULTS, row)
 
 
 def table() -> str:
-    rows = [json.loads(line) for line in RESULTS.read_text().splitlines()] if RESULTS.exists() else []
+    rows = read_rows(RESULTS)
     lines = ["| variant | ours srnn8 80 / 160 / 320 / 400 | ours 256 | paper (S5) |", "|---|---|---|---|"]
     for row in rows:
         ours = [" / ".join(f"{row[p]['fk'][ms]:.1f}" for ms in HORIZONS) for p in ("srnn8", "256")]

@@ -20,6 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bench.records import append_row, read_rows  # noqa: E402
 from model.data import get_dataset, load_split  # noqa: E402
 from model.evaluate import load_predictor  # noqa: E402
 from model.evaluation import evaluate  # noqa: E402
@@ -45,14 +46,11 @@ def run_trial(name: str, flags: list[str], minutes: float, runs: Path) -> dict:
     out = runs / name
     mgcn_train(PROTOCOL + ["--max-minutes", str(minutes), "--out", str(out)] + flags)
     row = {"name": name, "flags": " ".join(flags), "minutes": minutes, **score(out)}
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    with RESULTS.open("a") as file:
-        file.write(json.dumps(row) + "\n")
-    return row
+    return append_row(RESULTS, row)
 
 
 def table() -> str:
-    rows = [json.loads(line) for line in RESULTS.read_text().splitlines()] if RESULTS.exists() else []
+    rows = read_rows(RESULTS)
     lines = ["| trial | flags | srnn8 80 / 160 / 320 / 400 | mean | 256 80 / 160 / 320 / 400 | mean | val by epoch |",
              "|---|---|---|---|---|---|---|"]
     for row in rows:
