@@ -36,7 +36,8 @@ def load_predictor(path: Path) -> tuple[Predictor, dict]:
         def predict(observed: np.ndarray) -> np.ndarray:
             return np.concatenate([session.run(None, {"poses": observed[i:i + 256].astype(np.float32)})[0]
                                    for i in range(0, len(observed), 256)])
-        return predict, {"horizon": card["horizon"], "dataset": card["dataset"], "model": card["name"]}
+        return predict, {"horizon": card["horizon"], "dataset": card["dataset"], "model": card["name"],
+                         "representation": card.get("representation", "positions")}
 
     require_training_extras(f"mgcn-eval on a checkpoint ({path.name}; an exported .onnx needs no torch)")
     import torch

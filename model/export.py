@@ -15,19 +15,23 @@ import torch
 from torch import nn
 
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
+from model.data.sequences import Representation
 from model.evaluation import evaluate
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
 from model.calibration import calibrate_predictor, calibrate_world
 from model.checkpoint import load_checkpoint, torch_predictor
-from model.mgcn import MGCN, GraphConvLayer
-from model.skeleton import get_skeleton
+from model.evaluation import scorer
+from model.mgcn import MGCN, GraphConvLayer, node_layout
+from model.skeleton import get_angle_nodes, get_skeleton
 from model.windows import INPUT_FRAMES
 
 OPSET = 17
 # onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
-# reaches about 1e-5 of a metre; anything near a millimetre would be a wrong graph
-PARITY_LIMIT_MM = 0.05
+# reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
+PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
+UNITS = {"positions": "mm", "expmap": "rad"}
+MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
 
 
 class FoldedNorm(nn.Module):
@@ -64,7 +68,8 @@ def fold_batch_norms(network: MGCN) -> MGCN:
 def export_onnx(network: MGCN, path: Path) -> None:
     """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis; `network` is untouched."""
     network = fold_batch_norms(network)
-    example = torch.zeros(2, network.config.input_frames, 3 * get_skeleton(network.config.skeleton).num_used)
+    config = network.config
+    example = torch.zeros(2, config.input_frames, node_layout(get_skeleton(config.skeleton), config.representation).nodes)
     torch.onnx.export(
         network, (example,), str(path), input_names=["poses"], output_names=["future"],
         dynamic_axes={"poses": {0: "batch"}, "future": {0: "batch"}}, opset_version=OPSET,
@@ -80,14 +85,15 @@ def attach_card(path: Path, card: dict) -> None:
                "input_frames": str(card["input_frames"]), "fps": str(card["fps"]), "units": card["units"]}
     for key, value in entries.items():
         model.metadata_props.add(key=key, value=value)
-    model.doc_string = f"MGCN {card['preset']} on {card['dataset']}: 10 poses -> {card['horizon']} future poses (mm)"
+    model.doc_string = (f"MGCN {card['preset']} on {card['dataset']}: 10 poses -> {card['horizon']} future poses "
+                        f"({card['representation']}, {card['units']})")
     onnx.save(model, str(path))
     onnx.checker.check_model(str(path), full_check=True)
     path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
 
 
-def parity_mm(network: MGCN, path: Path, observed: np.ndarray) -> float:
-    """Largest |onnxruntime - PyTorch eval()| over the given windows, mm."""
+def parity_error(network: MGCN, path: Path, observed: np.ndarray) -> float:
+    """Largest |onnxruntime - PyTorch eval()| over the given windows, in the network's units."""
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     ours = session.run(None, {"poses": observed.astype(np.float32)})[0]
     with torch.no_grad():
@@ -101,21 +107,45 @@ def _constant_joints_mm(skeleton) -> dict[str, list[float]]:
     return {str(j): [round(float(v), 4) for v in rest[j]] for j in skeleton.constant_joints}
 
 
+def _skeleton_block(skeleton, representation: Representation) -> dict:
+    """The tree the service needs: a position model's used joints, twins and rest-pose joints, or an angle
+    model's rotating joints; the full tree with its bone offsets for forward kinematics either way."""
+    block = {"name": skeleton.name, "full_tree_joints": skeleton.num_joints,
+             "full_tree_names": list(skeleton.joint_names), "full_tree_parents": list(skeleton.parents),
+             "offsets_mm": np.round(skeleton.offsets_mm, 6).tolist(), "hips": list(skeleton.hips)}
+    if representation == "positions":
+        return block | {"joint_names": skeleton.used_names(), "parents": skeleton.used_parents(),
+                        "used_joints": list(skeleton.used_joints),
+                        "twins": {str(k): v for k, v in skeleton.twins.items()},
+                        "constant_joints_mm": _constant_joints_mm(skeleton)}
+    joints = get_angle_nodes(skeleton.name).joints
+    return block | {"joint_names": [skeleton.joint_names[j] for j in joints],
+                    "parents": skeleton.parents_within(joints), "used_joints": list(joints), "twins": {},
+                    "constant_joints_mm": {}}
+
+
+def _angles_block(skeleton) -> dict:
+    """Which row columns an angle model predicts; the rest hold zero, as the training data does there (global
+    translation and rotation removed, the other dims constant at zero: checked by the data tests)."""
+    return {"dims": list(get_angle_nodes(skeleton.name).dims), "fixed_row": [0.0] * skeleton.values_per_frame,
+            "max_rotation_rad": MAX_ROTATION_RAD}
+
+
 def make_card(name: str, network: MGCN, state: dict, validation: dict | None, parity: float) -> dict:
     config = network.config
     skeleton = get_skeleton(config.skeleton)
+    representation = config.representation
+    angles = {"angles": _angles_block(skeleton)} if representation == "expmap" else {}
     return {
         "name": name,
         "format": "mgcn-onnx/1",
-        "skeleton": {"name": skeleton.name, "joint_names": skeleton.used_names(), "parents": skeleton.used_parents(),
-                     "full_tree_joints": skeleton.num_joints, "full_tree_names": list(skeleton.joint_names),
-                     "full_tree_parents": list(skeleton.parents), "used_joints": list(skeleton.used_joints),
-                     "twins": {str(k): v for k, v in skeleton.twins.items()},
-                     "constant_joints_mm": _constant_joints_mm(skeleton), "hips": list(skeleton.hips)},
+        "representation": representation,
+        "skeleton": _skeleton_block(skeleton, representation),
+        **angles,
         "input_frames": config.input_frames,
         "horizon": config.horizon,
         "fps": FPS,
-        "units": "mm",
+        "units": UNITS[representation],
         "frame": "root-relative, global translation and heading removed",
         "preset": state.get("preset", "custom"),
         "config": config.to_dict(),
@@ -124,51 +154,52 @@ def make_card(name: str, network: MGCN, state: dict, validation: dict | None, pa
                      "precision": state.get("precision", "fp32"),
                      "hardware": state.get("hardware", platform.machine()), "arguments": state.get("args", {})},
         "validation": validation,
-        "parity_max_abs_mm": parity,
+        f"parity_max_abs_{UNITS[representation]}": parity,
     }
 
 
-def validation_sequences(spec: DatasetSpec, root: Path | None) -> list[Sequence] | None:
+def validation_sequences(spec: DatasetSpec, root: Path | None,
+                         representation: Representation = "positions") -> list[Sequence] | None:
     """The validation split, read once for both the card's accuracy and the parity check; None without data."""
     try:
-        return load_split(spec, "val", root or default_data_root())
+        return load_split(spec, "val", root or default_data_root(), representation=representation)
     except FileNotFoundError:
         return None
 
 
 def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
     """Averages on the validation split under the dataset's test protocols and its selection protocol,
-    model and zero velocity, full tree and used joints."""
+    model and zero velocity: full tree and used joints (positions), Euler MAE and FK MPJPE (angles)."""
     protocols = tuple(dict.fromkeys((*spec.test_protocols, spec.validation_protocol)))
     results = evaluate(torch_predictor(network, torch.device("cpu")), spec, sequences, network.config.horizon,
-                       protocols)
+                       protocols, representation=network.config.representation)
+    headline = "full" if network.config.representation == "positions" else "mae"  # the tables' metric
     folder = ",".join(spec.splits["val"]) + (" (held-out files)" if "val" in spec.holdout_from.values() else "")
     return {"folder": folder, **{p: t["average"] for p, t in results.items()},
-            "per_action": {p: {a: e["model"]["full"] for a, e in t.items() if "model" in e and a != "average"}
+            "per_action": {p: {a: e["model"][headline] for a, e in t.items() if "model" in e and a != "average"}
                            for p, t in results.items()}}
 
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
                       preset: str | None = None) -> Path:
     network, state = load_checkpoint(checkpoint)
-    if network.config.representation != "positions":
-        raise SystemExit(f"{checkpoint}: the service serves position models; exporting angle models comes with "
-                         "their serving (forward kinematics in the service)")
+    representation = network.config.representation
     state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
     name = name or f"{state['dataset']}-{state['preset']}-t{network.config.horizon}"
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.onnx"
     spec = get_dataset(state["dataset"])
-    sequences = validation_sequences(spec, data_root)
+    sequences = validation_sequences(spec, data_root, representation)
     validation = None if sequences is None else validation_summary(network, spec, sequences)
     draft = path.with_name(f".{path.name}.draft")  # the model folder only ever holds finished, carded models
     export_onnx(network, draft)
-    parity = parity_mm(network, draft, _parity_windows(spec, sequences))
-    if parity > PARITY_LIMIT_MM:
+    parity = parity_error(network, draft, _parity_windows(spec, sequences, representation))
+    if parity > PARITY_LIMIT[representation]:
         draft.unlink()
-        raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.4f} mm (> {PARITY_LIMIT_MM})")
+        raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.6f} {UNITS[representation]} "
+                           f"(> {PARITY_LIMIT[representation]})")
     card = make_card(name, network, state, validation, parity)
-    if sequences is not None:  # radii for "uncertainty" requests: split conformal on the validation windows
+    if sequences is not None and representation == "positions":  # radii for "uncertainty" requests: split conformal on the validation windows
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")
@@ -179,15 +210,17 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     return path
 
 
-def _parity_windows(spec: DatasetSpec, sequences: list[Sequence] | None) -> np.ndarray:
-    """Real validation windows where the data is present, else synthetic moving poses."""
-    used = list(spec.skeleton.used_joints)
+def _parity_windows(spec: DatasetSpec, sequences: list[Sequence] | None,
+                    representation: Representation) -> np.ndarray:
+    """Real validation windows where the data is present, else synthetic moving poses (or angles)."""
     if sequences is not None:
-        windows = [s.frames[i:i + INPUT_FRAMES, used] for s in sequences[:8] for i in (0, len(s.frames) // 2)]
-        return np.stack(windows).reshape(len(windows), INPUT_FRAMES, -1)
+        windows = np.stack([s.frames[i:i + INPUT_FRAMES] for s in sequences[:8] for i in (0, len(s.frames) // 2)])
+        return scorer(spec, representation).observe(windows, INPUT_FRAMES)
+    nodes = node_layout(spec.skeleton, representation).nodes
+    scale, step = (300.0, 5.0) if representation == "positions" else (0.5, 0.02)
     rng = np.random.default_rng(0)
-    base = rng.normal(scale=300, size=(16, 1, 3 * len(used)))
-    return base + rng.normal(scale=5, size=(16, 1, 3 * len(used))) * np.arange(INPUT_FRAMES)[None, :, None]
+    base = rng.normal(scale=scale, size=(16, 1, nodes))
+    return base + rng.normal(scale=step, size=(16, 1, nodes)) * np.arange(INPUT_FRAMES)[None, :, None]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -203,7 +236,8 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset)
     card = json.loads(path.with_suffix(".json").read_text())
-    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), parity {card['parity_max_abs_mm']:.5f} mm")
+    units = card["units"]
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), parity {card[f'parity_max_abs_{units}']:.6f} {units}")
 
 
 if __name__ == "__main__":

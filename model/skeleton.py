@@ -62,9 +62,13 @@ class Skeleton:
 
     def used_parents(self) -> list[int]:
         """Parent of each used joint as a position in `used_joints` (-1: an unused ancestor)."""
-        position = {j: i for i, j in enumerate(self.used_joints)}
+        return self.parents_within(self.used_joints)
+
+    def parents_within(self, joints: tuple[int, ...]) -> list[int]:
+        """Nearest ancestor of each of `joints` among them, as a position in `joints` (-1: none)."""
+        position = {j: i for i, j in enumerate(joints)}
         result = []
-        for j in self.used_joints:
+        for j in joints:
             p = self.parents[j]
             while p != -1 and p not in position:
                 p = self.parents[p]

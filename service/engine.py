@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service import angles
 from service.batcher import MicroBatcher
 from service.errors import InvalidPoses, UnsupportedUncertainty
 from service.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
@@ -18,8 +19,9 @@ from service.settings import Settings
 
 @dataclass(frozen=True)
 class Forecast:
-    frames: np.ndarray  # (horizon, joints_out, 3), the client's units, layout and frame
+    frames: np.ndarray  # (horizon, joints_out, 3), the client's units, layout and frame (angle models: output)
     radius: np.ndarray | None  # (horizon, joints_out), the client's units, when an uncertainty was asked
+    positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's output "both"
 
 
 class Engine:
@@ -67,6 +69,8 @@ class Engine:
             array = np.asarray(poses, dtype=np.float64)
         except (ValueError, TypeError):
             raise InvalidPoses("poses must be a [frames][joints][3] array of numbers") from None
+        if model.card.representation == "expmap":
+            return angles.angles_in(array, fmt.layout, model.card), None
         return to_model_frame(array, fmt, model.card)
 
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
@@ -75,9 +79,20 @@ class Engine:
         future = await self.batchers[model.card.name].predict(windows)
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
         card = model.card
+        if card.representation == "expmap":
+            return [self._angle_forecast(f[:horizon], fmt, card) for f in future]
         radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
         return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i])
                 for i, (f, m) in enumerate(zip(future, motions))]
+
+    @staticmethod
+    def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card) -> Forecast:
+        """An angle model's answer: exp-maps, positions by forward kinematics, or both, as the client asked."""
+        rows = angles.whole_rows(future, card)
+        positions = None if fmt.output == "native" else angles.positions_out(rows, fmt.units, card)
+        if fmt.output == "positions":
+            return Forecast(positions, None)
+        return Forecast(angles.angles_out(rows, fmt.layout, card), None, positions)
 
     @staticmethod
     def _radii(card, windows: np.ndarray, motions: list, fmt: PoseFormat, coverage: float,

@@ -11,9 +11,11 @@ from service.errors import InvalidPoses
 from service.registry import ModelCard
 
 Units = Literal["mm", "m"]
-Layout = Literal["model", "h36m32", "cmu38"]
+Layout = Literal["model", "h36m32", "cmu38", "h36m_expmap", "cmu_expmap"]
 Frame = Literal["model", "world"]
-FULL_LAYOUTS = {"h36m32": "h36m", "cmu38": "cmu"}
+Output = Literal["native", "positions", "both"]
+FULL_LAYOUTS = {"h36m32": "h36m", "cmu38": "cmu"}  # position models' full trees
+ANGLE_LAYOUTS = {"h36m_expmap": "h36m", "cmu_expmap": "cmu"}  # angle models' whole exp-map rows, as triplets
 MM_PER = {"mm": 1.0, "m": 1000.0}
 MAX_MODEL_FRAME_MM = 1.0e4  # a root-relative joint 10 m away is not a human pose
 MAX_WORLD_MM = 1.0e7
@@ -24,15 +26,35 @@ class PoseFormat:
     units: Units = "mm"
     layout: Layout = "model"
     frame: Frame = "model"
+    output: Output = "native"  # angle models: "positions" or "both" adds forward kinematics
 
     def check(self, card: ModelCard) -> None:
-        if self.layout != "model" and FULL_LAYOUTS[self.layout] != card.skeleton:
-            raise InvalidPoses(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton)")
-        if self.frame == "world" and self.layout == "model":
-            raise InvalidPoses("frame 'world' needs the full-tree layout (root and hips present), e.g. h36m32")
+        angles = card.representation == "expmap"
+        layouts = ANGLE_LAYOUTS if angles else FULL_LAYOUTS
+        if self.layout != "model" and layouts.get(self.layout) != card.skeleton:
+            raise InvalidPoses(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton, "
+                               f"{card.representation}); layouts: {['model', *layouts]}")
+        if self.frame == "world" and (angles or self.layout == "model"):
+            raise InvalidPoses("frame 'world' needs a position model and its full-tree layout (root and hips "
+                               "present), e.g. h36m32")
+        if self.output == "both" and not angles:
+            raise InvalidPoses(f"output 'both' is for angle models; {card.name} predicts positions")
 
     def joints_in(self, card: ModelCard) -> int:
-        return card.joints if self.layout == "model" else card.full_tree_joints
+        """Joints (triplets) of a pose in this layout: answers in angles come in the same layout."""
+        if self.layout == "model":
+            return card.joints
+        return card.angles.values_per_frame // 3 if self.layout in ANGLE_LAYOUTS else card.full_tree_joints
+
+    def frames_units(self, card: ModelCard) -> str:
+        """Units of an answer's frames: an angle model's exp-maps are radians; positions are in `units`."""
+        return "rad" if card.representation == "expmap" and self.output != "positions" else self.units
+
+    def positions_shape(self, card: ModelCard, horizon: int) -> list[int] | None:
+        """Shape of an angle model's forward-kinematics positions in an answer; None where there are none."""
+        if card.representation != "expmap" or self.output == "native":
+            return None
+        return [horizon, card.full_tree_joints, 3]
 
 
 def _rot_y(heading: np.ndarray) -> np.ndarray:

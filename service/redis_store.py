@@ -29,6 +29,7 @@ if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 0 end
 redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[3])
 redis.call('HSET', KEYS[2], 'model', ARGV[4], 'horizon', ARGV[5], 'units', ARGV[6], 'layout', ARGV[7],
            'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'uncertainty', ARGV[12],
+           'output', ARGV[13],
            'count', 0, 'window', '', 'world', '')
 redis.call('PEXPIRE', KEYS[2], ARGV[2])
 return 1
@@ -81,8 +82,8 @@ class RedisSessionStore:
                      uncertainty: float | None = None) -> SessionView:
         card, session_id = model.card, new_session_id()
         arguments = [self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
-                     pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * 3 * card.joints,
-                     "" if uncertainty is None else repr(uncertainty)]
+                     pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * card.nodes,
+                     "" if uncertainty is None else repr(uncertainty), pose_format.output]
         try:
             created = await self._create(keys=[self._index, self._key(session_id)], args=arguments)
         except RedisError as error:
@@ -152,7 +153,7 @@ class RedisSessionStore:
         if not fields:
             raise UnknownSession()
         fmt = PoseFormat(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
-                         frame=fields[b"frame"].decode())
+                         frame=fields[b"frame"].decode(), output=fields.get(b"output", b"native").decode())
         uncertainty = float(fields[b"uncertainty"]) if fields.get(b"uncertainty") else None
         meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]),
                            uncertainty)

@@ -17,11 +17,35 @@ from service.uncertainty import Calibration
 log = logging.getLogger(__name__)
 
 CARD_FORMAT = "mgcn-onnx/1"
+REPRESENTATION_UNITS = {"positions": "mm", "expmap": "rad"}
 WINDOW_POSES = 10  # the API's window (schemas.Window); a model observing another count cannot be served
 
 
 class ModelLoadError(RuntimeError):
     """A model file that cannot serve; the message names the file and what is wrong."""
+
+
+@dataclass(frozen=True)
+class AngleNodes:
+    """Which exp-map row columns an angle model predicts; every other column holds `fixed_row`'s value (the
+    training data keeps them constant, the global translation and rotation included: zero)."""
+
+    dims: tuple[int, ...]
+    fixed_row: np.ndarray  # (values_per_frame,)
+    max_rotation_rad: float | None  # exp-maps longer than this are not poses of the model's data
+
+    @property
+    def values_per_frame(self) -> int:
+        return len(self.fixed_row)
+
+    @classmethod
+    def from_card(cls, angles: dict) -> "AngleNodes":
+        limit = angles.get("max_rotation_rad")
+        result = cls(tuple(int(d) for d in angles["dims"]), np.asarray(angles["fixed_row"], np.float64),
+                     None if limit is None else float(limit))
+        if not result.dims or max(result.dims) >= result.values_per_frame or min(result.dims) < 6:
+            raise ValueError("angle dims must be non-global columns of the exp-map row")
+        return result
 
 
 @dataclass(frozen=True)
@@ -43,10 +67,19 @@ class ModelCard:
     preset: str
     validation: dict | None  # accuracy on the validation split, as export measured it
     calibration: Calibration | None  # conformal radii for "uncertainty" requests; None: not calibrated
+    full_tree_parents: tuple[int, ...]
+    offsets_mm: np.ndarray | None  # (full_tree_joints, 3) bone offsets: angle models' forward kinematics
+    representation: str = "positions"  # "positions" (mm) or "expmap" (joint angles, rad)
+    angles: AngleNodes | None = None  # an expmap model's nodes
 
     @property
     def joints(self) -> int:
         return len(self.joint_names)
+
+    @property
+    def nodes(self) -> int:
+        """Values per pose the network sees: joint coordinates, or an angle model's moving exp-map dimensions."""
+        return len(self.angles.dims) if self.angles else 3 * self.joints
 
     @classmethod
     def from_json(cls, text: str, source: Path) -> "ModelCard":
@@ -67,11 +100,24 @@ class ModelCard:
                 units=str(card["units"]), dataset=str(card["dataset"]), preset=str(card["preset"]),
                 validation=card.get("validation"),
                 calibration=Calibration.from_card(card["calibration"]) if card.get("calibration") else None,
+                full_tree_parents=tuple(int(p) for p in skeleton["full_tree_parents"]),
+                offsets_mm=(np.asarray(skeleton["offsets_mm"], np.float64).reshape(-1, 3)
+                            if "offsets_mm" in skeleton else None),
+                representation=str(card.get("representation", "positions")),
+                angles=AngleNodes.from_card(card["angles"]) if card.get("angles") else None,
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None
-        if result.units != "mm" or len(result.parents) != result.joints or len(result.used_joints) != result.joints:
-            raise ModelLoadError(f"{source}: inconsistent model card (units, joints or parents)")
+        consistent = (
+            result.units == REPRESENTATION_UNITS.get(result.representation)
+            and (result.angles is not None) == (result.representation == "expmap")
+            and len(result.parents) == result.joints == len(result.used_joints)
+            and len(result.full_tree_parents) == result.full_tree_joints
+            and (result.angles is None or (result.angles.values_per_frame == 3 + 3 * result.full_tree_joints
+                                           and result.offsets_mm is not None
+                                           and len(result.offsets_mm) == result.full_tree_joints)))
+        if not consistent:
+            raise ModelLoadError(f"{source}: inconsistent model card (representation, units, joints or parents)")
         if result.input_frames != WINDOW_POSES:
             raise ModelLoadError(f"{source}: the model observes {result.input_frames} poses; the API sends "
                                  f"windows of {WINDOW_POSES}")
@@ -108,17 +154,17 @@ class LoadedModel:
         self.warm_up()
 
     def predict(self, windows: np.ndarray) -> np.ndarray:
-        """(batch, input_frames, joints*3) float32 mm -> (batch, horizon, joints*3) float32 mm."""
+        """(batch, input_frames, nodes) float32 -> (batch, horizon, nodes) float32, in the card's units."""
         return self.session.run(None, {"poses": windows})[0]
 
     def warm_up(self) -> None:
         """Runs every batch size class once so the first real request pays no allocation cost."""
-        shape = (self.card.input_frames, 3 * self.card.joints)
+        nodes = self.card.nodes
         for batch in (1, 8, 32):
-            future = self.predict(np.zeros((batch, *shape), np.float32))
-            if future.shape != (batch, self.card.horizon, 3 * self.card.joints) or not np.isfinite(future).all():
+            future = self.predict(np.zeros((batch, self.card.input_frames, nodes), np.float32))
+            if future.shape != (batch, self.card.horizon, nodes) or not np.isfinite(future).all():
                 raise ModelLoadError(f"{self.path}: warm-up gave output of shape {future.shape}, "
-                                     f"expected (batch, {self.card.horizon}, {3 * self.card.joints}) and finite")
+                                     f"expected (batch, {self.card.horizon}, {nodes}) and finite")
 
 
 class ModelRegistry:

@@ -68,7 +68,7 @@ class Session:
 
     def __post_init__(self) -> None:
         card = self.model.card
-        self.buffer = np.zeros((card.input_frames, 3 * card.joints), np.float32)
+        self.buffer = np.zeros((card.input_frames, card.nodes), np.float32)
 
     @property
     def buffered(self) -> int:

@@ -96,6 +96,32 @@ def models_dir():
     return BUNDLED_MODELS
 
 
+@pytest.fixture(scope="session")
+def angle_models_dir(tmp_path_factory) -> Path:
+    """A models folder with a freshly initialised angle (exp-map) network exported by the real export path, and
+    the shipped position model for T=10; the round trip is checked against onnxruntime and FK directly."""
+    torch = pytest.importorskip("torch", reason="exporting a network needs the training install")
+    from model import build_model
+    from model.export import attach_card, export_onnx, make_card, parity_error
+
+    torch.manual_seed(0)
+    network = build_model("small", horizon=10, representation="expmap")
+    network.train()
+    with torch.no_grad():  # batch norms get real statistics
+        for _ in range(3):
+            network(torch.randn(64, 10, 48) * 0.5)
+    network.eval()
+    folder = tmp_path_factory.mktemp("angle-models")
+    path = folder / "h36m-fresh-expmap-t10.onnx"
+    export_onnx(network, path)
+    observed = np.random.default_rng(0).normal(scale=0.5, size=(9, 10, 48)).astype(np.float32)
+    state = {"dataset": "h36m", "epoch": 0, "seconds": 0.0, "preset": "small"}
+    attach_card(path, make_card(path.stem, network, state, None, parity_error(network, path, observed)))
+    for suffix in (".onnx", ".json"):
+        shutil.copy(BUNDLED_MODELS / f"h36m-small-t10{suffix}", folder)
+    return folder
+
+
 def make_settings(**overrides) -> Settings:
     return Settings(**{"threads": 1, **overrides})
 

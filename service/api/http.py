@@ -23,7 +23,7 @@ from service.sessions import SessionView
 
 
 def _format(body) -> PoseFormat:
-    return PoseFormat(units=body.units, layout=body.layout, frame=body.frame)
+    return PoseFormat(units=body.units, layout=body.layout, frame=body.frame, output=body.output)
 
 
 _ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in (
@@ -41,10 +41,11 @@ def list_models(engine: EngineDep) -> Response:
         card = model.card
         models.append({
             "name": card.name, "skeleton": {"name": card.skeleton, "joint_names": card.joint_names,
-                                            "parents": card.parents},
+                                            "parents": card.parents, "full_tree_parents": card.full_tree_parents},
             "input_frames": card.input_frames,
             "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
-            "fps": card.fps, "units": card.units, "dataset": card.dataset, "preset": card.preset,
+            "fps": card.fps, "units": card.units, "representation": card.representation,
+            "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],
         })
@@ -59,8 +60,19 @@ async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
     return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses, body.uncertainty)
 
 
-def _prediction_body(model, horizon: int, units: str, started: float, **frames) -> dict:
-    return {"model": model.card.name, "horizon": horizon, "fps": model.card.fps, "units": units, **frames,
+def _forecast_fields(forecast: Forecast) -> dict:
+    """frames, and radius or positions where the request asked for them."""
+    fields = {"frames": forecast.frames}
+    if forecast.radius is not None:
+        fields["radius"] = forecast.radius
+    if forecast.positions is not None:
+        fields["positions"] = forecast.positions
+    return fields
+
+
+def _prediction_body(model, horizon: int, fmt: PoseFormat, started: float, **frames) -> dict:
+    return {"model": model.card.name, "horizon": horizon, "fps": model.card.fps, "units": fmt.frames_units(model.card),
+            **frames,
             "latency_ms": logs.monotonic_ms(started)}
 
 
@@ -69,8 +81,7 @@ async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     """The next `horizon` poses after the 10 given ones."""
     started = time.perf_counter()
     model, horizon, (forecast,) = await _predict(engine, body, [body.poses])
-    extra = {} if forecast.radius is None else {"radius": forecast.radius}
-    return json_response(_prediction_body(model, horizon, body.units, started, frames=forecast.frames, **extra))
+    return json_response(_prediction_body(model, horizon, _format(body), started, **_forecast_fields(forecast)))
 
 
 @api.post("/predict/batch", response_model=PredictionBatch)
@@ -81,14 +92,17 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
         raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_batch_windows} windows a request")
     model, horizon, forecasts = await _predict(engine, body, [w.poses for w in body.windows])
     extra = {} if body.uncertainty is None else {"radii": [f.radius for f in forecasts]}
-    return json_response(_prediction_body(model, horizon, body.units, started,
+    if body.output == "both":
+        extra["positions"] = [f.positions for f in forecasts]
+    return json_response(_prediction_body(model, horizon, _format(body), started,
                                           predictions=[f.frames for f in forecasts], **extra))
 
 
 def _session_info(view: SessionView, ttl_s: float) -> dict:
     meta, fmt = view.meta, view.meta.pose_format
     return {"session_id": meta.session_id, "model": meta.model, "horizon": meta.horizon, "buffered": view.buffered,
-            "received": view.count, "ttl_s": ttl_s, "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame}
+            "received": view.count, "ttl_s": ttl_s, "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame,
+            "output": fmt.output}
 
 
 @api.post("/sessions", response_model=SessionCreated, status_code=201)
@@ -115,8 +129,7 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
     if view.window is not None:
         (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world],
                                             meta.uncertainty)
-        extra = {} if forecast.radius is None else {"radius": forecast.radius}
-        prediction = _prediction_body(model, meta.horizon, fmt.units, started, frames=forecast.frames, **extra)
+        prediction = _prediction_body(model, meta.horizon, fmt, started, **_forecast_fields(forecast))
     return json_response({"buffered": view.buffered, "prediction": prediction})
 
 

@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.frames import Frame, Layout, Units
+from service.frames import Frame, Layout, Output, Units
 from service.registry import WINDOW_POSES
 
 MAX_HORIZON = 100  # frames a request may ask for; the model decides what it serves
@@ -20,11 +20,16 @@ Window = Annotated[list[Pose], Field(min_length=WINDOW_POSES, max_length=WINDOW_
 class PoseOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    units: Units = Field("mm", description="units of the poses sent and returned")
+    units: Units = Field("mm", description="units of the positions sent and returned (angle models: radians "
+                                           "in and out; units apply to the positions of output 'positions'/'both')")
     layout: Layout = Field(
-        "model", description="'model': the model's joints in its order; 'h36m32'/'cmu38': the full tree")
+        "model", description="'model': the model's joints in its order; 'h36m32'/'cmu38': a position model's full "
+                             "tree; 'h36m_expmap'/'cmu_expmap': an angle model's whole exp-map row as triplets")
     frame: Frame = Field(
-        "model", description="'world': global position and heading present (full-tree layout only)")
+        "model", description="'world': global position and heading present (position models, full-tree layout)")
+    output: Output = Field(
+        "native", description="angle models: 'native' exp-maps, 'positions' joint positions by forward kinematics "
+                              "(full tree, root-relative) instead, 'both' exp-maps and positions")
 
 
 class ModelSelection(PoseOptions):
@@ -53,18 +58,23 @@ class _PredictionMeta(BaseModel):
     model: str
     horizon: int
     fps: int
-    units: str
+    units: str = Field(..., description="units of frames: 'rad' for an angle model's exp-maps, else the request's; "
+                                        "positions of output 'both' are in the request's units")
     latency_ms: float
 
 
 class Prediction(_PredictionMeta):
     frames: list[Pose] = Field(..., description="[horizon][joints][3], the predicted future")
+    positions: list[Pose] | None = Field(None, description="[horizon][full_tree_joints][3]: an angle model's "
+                                                           "positions, with output 'both'")
     radius: list[list[float]] | None = Field(None, description="[horizon][joints], in the request's units: how far "
                                                                "each joint may be off, at the coverage asked")
 
 
 class PredictionBatch(_PredictionMeta):
     predictions: list[list[Pose]]
+    positions: list[list[Pose]] | None = Field(None, description="one [horizon][full_tree_joints][3] per window, "
+                                                                 "with output 'both'")
     radii: list[list[list[float]]] | None = Field(None, description="one [horizon][joints] per window, in the "
                                                                     "order of predictions, when asked")
 
@@ -100,6 +110,7 @@ class SessionInfo(BaseModel):
     units: str
     layout: str
     frame: str
+    output: str
 
 
 class ModelInfo(BaseModel):
@@ -109,6 +120,7 @@ class ModelInfo(BaseModel):
     horizons: list[int]
     fps: int
     units: str
+    representation: str = Field(..., description="'positions' (mm) or 'expmap' (joint angles, rad)")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")

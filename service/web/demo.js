@@ -19,7 +19,8 @@ async function loadModels() {
   const key = $("key").value;
   const response = await fetch("/v1/models", { headers: key ? { "X-API-Key": key } : {} });
   if (!response.ok) { setStatus("models: " + response.status); return; }
-  models = (await response.json()).models;
+  // the demo draws joint positions: angle models are served through the API, not drawn here
+  models = (await response.json()).models.filter((m) => m.representation === "positions");
   $("model").innerHTML = models.map((m) => `<option value="${m.name}">${m.name} (${m.dataset}, ${m.skeleton.joint_names.length} joints)</option>`).join("");
   pickModelFor(clip);
 }

@@ -42,6 +42,22 @@ def test_sync_client_end_to_end(start_server):
     np.testing.assert_allclose(as_fast_as_possible[-1].frames, paced[-1].frames, atol=1e-3)
 
 
+def test_the_client_takes_angle_models_and_their_positions(start_server, angle_models_dir):
+    _, base, _ = start_server(angle_models_dir)
+    angles = np.random.default_rng(0).normal(scale=0.3, size=(10, 20, 3))
+    with MotionClient(base, output="both") as client:
+        models = {m["name"]: m["representation"] for m in client.models()}
+        assert models == {"h36m-fresh-expmap-t10": "expmap", "h36m-small-t10": "positions"}
+        frames, positions = client.predict(angles, model="h36m-fresh-expmap-t10")
+        (streamed,) = list(client.stream(angles, model="h36m-fresh-expmap-t10", encoding="f32"))
+    with MotionClient(base, output="positions", units="m") as client:
+        metres = client.predict(angles, model="h36m-fresh-expmap-t10")
+    assert frames.shape == (10, 20, 3) and positions.shape == (10, 32, 3)
+    np.testing.assert_allclose(streamed.frames, frames, atol=1e-5)
+    np.testing.assert_allclose(streamed.positions, positions, atol=1e-2)
+    np.testing.assert_allclose(metres * 1000, positions, atol=1e-2)
+
+
 def test_async_client(start_server):
     _, base, _ = start_server()
 

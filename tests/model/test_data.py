@@ -80,3 +80,20 @@ def test_real_training_subjects_load_quickly(data_root):
     assert time.monotonic() - started < 60
     assert {s.folder for s in sequences} == {"S1", "S6", "S7", "S8", "S9"}
     assert len(sequences) == 5 * 30 - 14  # the files the shared copy lacks
+
+
+@pytest.mark.parametrize("dataset, split", [("h36m", "train"), ("cmu", "val")])
+def test_angle_data_moves_only_in_the_angle_nodes(data_root, dataset, split):
+    """Every exp-map value outside ANGLE_NODES is zero (within the 1e-4 rad the nodes were chosen by) once the
+    global motion is removed: what an angle model's card holds fixed there (the export's fixed_row)."""
+    from model.skeleton import get_angle_nodes
+
+    spec = get_dataset(dataset)
+    folders = spec.splits[split][:1]
+    sequences = load_sequences(spec, folders, data_root, representation="expmap") if dataset == "h36m" else \
+        load_split(spec, split, data_root, representation="expmap")
+    rows = np.concatenate([s.frames.reshape(len(s.frames), -1) for s in sequences])
+    dims = list(get_angle_nodes(spec.skeleton.name).dims)
+    fixed = np.delete(rows, dims, axis=1)
+    assert np.abs(fixed).max() < 1e-4
+    assert (rows[:, dims].std(axis=0) > 1e-4).all()

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from model import build_model
-from model.export import attach_card, export_onnx, make_card, parity_mm
+from model.export import attach_card, export_onnx, make_card, parity_error
 from model.presets import make_config
 
 
@@ -27,7 +27,7 @@ def exported(tmp_path_factory):
     assert any(isinstance(m, torch.nn.BatchNorm1d) for m in network.modules())  # exporting left it as it was
     state = {"dataset": "h36m", "epoch": 0, "seconds": 0.0, "preset": "small"}
     observed = np.random.default_rng(0).normal(scale=300, size=(9, 10, 66)).astype(np.float32)
-    parity = parity_mm(reference, path, observed)
+    parity = parity_error(reference, path, observed)
     attach_card(path, make_card("fresh", reference, state, None, parity))
     return path, reference, parity
 
@@ -63,3 +63,26 @@ def test_the_card_travels_inside_the_file_and_beside_it(exported):
     assert len(card["skeleton"]["joint_names"]) == 22 == len(card["skeleton"]["parents"])
     assert card["config"] == make_config("small", horizon=25).to_dict()
     assert set(card["skeleton"]["constant_joints_mm"]) == {"0", "1", "6", "11"}
+
+
+def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, data_root):
+    from model.export import export_checkpoint
+
+    torch.manual_seed(0)
+    network = build_model("small", horizon=10, representation="expmap")
+    network.train()
+    with torch.no_grad():
+        for _ in range(3):
+            network(torch.randn(64, 10, 48) * 0.5)
+    checkpoint = tmp_path / "best.pt"
+    torch.save({"config": network.config.to_dict(), "dataset": "h36m", "model": network.state_dict(), "epoch": 0,
+                "seconds": 0.0, "preset": "small"}, checkpoint)
+    path = export_checkpoint(checkpoint, tmp_path / "models", name="angles", data_root=data_root)
+    card = json.loads(path.with_suffix(".json").read_text())
+    assert card["representation"] == "expmap" and card["units"] == "rad" and "calibration" not in card
+    assert card["parity_max_abs_rad"] <= 1e-4  # on real S11 windows
+    assert len(card["angles"]["dims"]) == 48 and len(card["angles"]["fixed_row"]) == 99
+    assert len(card["skeleton"]["offsets_mm"]) == 32 and len(card["skeleton"]["joint_names"]) == 20
+    srnn8 = card["validation"]["srnn8"]
+    assert set(srnn8["model"]) == {"mae", "fk"} and set(srnn8["zero_velocity"]["mae"]) == {"80", "160", "320", "400"}
+    assert 0.2 < srnn8["zero_velocity"]["mae"]["80"] < 0.4  # S11's zero-velocity MAE (reference: 0.31 rad)

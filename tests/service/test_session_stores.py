@@ -74,6 +74,24 @@ def test_the_window_slides_and_keeps_the_newest_poses(make_store, registry):
     make_store.run(scenario)
 
 
+def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_models_dir):
+    from service.registry import LoadedModel
+
+    model = LoadedModel(angle_models_dir / "h36m-fresh-expmap-t10.onnx", make_settings())
+    fmt = PoseFormat(layout="h36m_expmap", output="both")
+
+    async def scenario() -> None:
+        store = make_store()
+        session_id = (await store.create(model, 10, fmt)).meta.session_id
+        angles = np.random.default_rng(0).normal(scale=0.3, size=(11, model.card.nodes)).astype(np.float32)
+        await store.append(session_id, angles[:4], None)
+        view = await store.append(session_id, angles[4:], None)
+        np.testing.assert_array_equal(view.window, angles[1:])
+        assert (await store.get(session_id)).meta.pose_format == fmt
+
+    make_store.run(scenario)
+
+
 def test_world_motion_keeps_the_last_two_frames(make_store, registry):
     async def scenario() -> None:
         store = make_store()

@@ -29,10 +29,12 @@ class StreamPrediction:
     frames: np.ndarray  # (horizon, joints, 3)
     latency_ms: float  # as the server measured it
     radius: np.ndarray | None = None  # (horizon, joints) when the stream asked for an uncertainty
+    positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's, with output "both"
 
 
-def _options(units, layout, frame) -> dict:
-    return {k: v for k, v in {"units": units, "layout": layout, "frame": frame}.items() if v is not None}
+def _options(units, layout, frame, output) -> dict:
+    chosen = {"units": units, "layout": layout, "frame": frame, "output": output}
+    return {k: v for k, v in chosen.items() if v is not None}
 
 
 def _selection(horizon, model, uncertainty, options) -> dict:
@@ -50,10 +52,13 @@ def _batch_body(windows, horizon, model, uncertainty, options) -> dict:
             **_selection(horizon, model, uncertainty, options)}
 
 
-def _with_radius(body: dict, frames_key: str = "frames", radius_key: str = "radius"):
-    """The frames, or (frames, radius) where the request asked for an uncertainty."""
+def _with_radius(body: dict, frames_key: str = "frames", radius_key: str = "radius",
+                 positions_key: str = "positions"):
+    """The frames; (frames, radius) where the request asked for an uncertainty; (frames, positions) where it
+    asked an angle model for output "both"."""
     frames = np.asarray(body[frames_key], dtype=np.float32)
-    return frames if radius_key not in body else (frames, np.asarray(body[radius_key], dtype=np.float32))
+    extra = next((body[k] for k in (radius_key, positions_key) if body.get(k) is not None), None)
+    return frames if extra is None else (frames, np.asarray(extra, dtype=np.float32))
 
 
 def _push_body(poses) -> dict:
@@ -91,24 +96,32 @@ def _encode_pose(seq: int, pose: np.ndarray, encoding: str) -> str | bytes:
     return json.dumps({"type": "pose", "seq": seq, "joints": np.asarray(pose, dtype=float).tolist()})
 
 
-def _shapes(ready: dict) -> tuple[list[int], list[int] | None]:
-    """(frames_shape, radius_shape or None) from the ready message."""
-    return ready["frames_shape"], ready.get("radius_shape")
+Shapes = tuple[list[int], list[int] | None, list[int] | None]
 
 
-def _decode(message: str | bytes, shapes: tuple[list[int], list[int] | None]) -> StreamPrediction | None:
+def _shapes(ready: dict) -> Shapes:
+    """(frames_shape, positions_shape, radius_shape) from the ready message, in the binary frames' order."""
+    return ready["frames_shape"], ready.get("positions_shape"), ready.get("radius_shape")
+
+
+def _decode(message: str | bytes, shapes: Shapes) -> StreamPrediction | None:
     """A prediction, None for other messages; error messages raise."""
-    frames_shape, radius_shape = shapes
     if isinstance(message, bytes):
         seq, latency_ms = PREDICTION_HEADER.unpack_from(message)
         values = np.frombuffer(message, "<f4", offset=PREDICTION_HEADER.size)
-        count = int(np.prod(frames_shape))
-        radius = None if radius_shape is None else values[count:].reshape(radius_shape)
-        return StreamPrediction(seq, values[:count].reshape(frames_shape), latency_ms, radius)
+        parts, start = [], 0
+        for shape in shapes:
+            count = 0 if shape is None else int(np.prod(shape))
+            parts.append(None if shape is None else values[start:start + count].reshape(shape))
+            start += count
+        frames, positions, radius = parts
+        return StreamPrediction(seq, frames, latency_ms, radius, positions)
     body = json.loads(message)
     if body.get("type") == "prediction":
-        radius = np.asarray(body["radius"], dtype=np.float32) if "radius" in body else None
-        return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"], radius)
+        radius, positions = (np.asarray(body[k], dtype=np.float32) if k in body else None
+                             for k in ("radius", "positions"))
+        return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"], radius,
+                                positions)
     if body.get("type") == "error":
         raise from_stream_message(body)
     return None
@@ -130,17 +143,18 @@ class _Base:
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
                  units: str | None = None, layout: str | None = None, frame: str | None = None,
-                 timeout: float = 10.0) -> None:
+                 output: str | None = None, timeout: float = 10.0) -> None:
         self.base_url = base_url.rstrip("/")
         self.ws_url = self.base_url.replace("http", "ws", 1) + "/v1/stream"
         self.api_key = api_key
-        self.options = _options(units, layout, frame)
+        self.options = _options(units, layout, frame, output)
         self.headers = {"X-API-Key": api_key} if api_key else {}
         self.http = self._http_class(base_url=self.base_url, headers=self.headers, timeout=timeout)
 
 
 class MotionClient(_Base):
-    """Synchronous client. Poses are numpy arrays (frames, joints, 3) in the client's units and layout."""
+    """Synchronous client. Poses are numpy arrays (frames, joints, 3) in the client's units and layout (an angle
+    model's: exp-maps in radians; `output` "positions" or "both" adds forward kinematics)."""
 
     _http_class = httpx.Client
 
@@ -158,7 +172,8 @@ class MotionClient(_Base):
 
     def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None,
                 uncertainty: float | None = None):
-        """(10, joints, 3) -> (horizon, joints, 3); with `uncertainty` (e.g. 0.9), (frames, radius (horizon, joints))."""
+        """(10, joints, 3) -> (horizon, joints, 3); with `uncertainty` (e.g. 0.9), (frames, radius (horizon, joints));
+        from an angle model with output="both", (exp-maps, positions (horizon, full_tree_joints, 3))."""
         body = _predict_body(window, horizon, model, uncertainty, self.options)
         return _with_radius(_checked(self.http.post("/v1/predict", json=body)))
 

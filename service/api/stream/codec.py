@@ -10,9 +10,14 @@ from service.errors import InvalidPoses
 
 POSE_HEADER = struct.Struct("<q")  # pose: int64 seq, then float32 joints*3
 PREDICTION_HEADER = struct.Struct("<qf")  # prediction: int64 seq, float32 latency_ms, then float32 frames
-LAYOUT = {"pose": "int64 seq, then float32 pose_shape, little-endian",
-          "prediction": "int64 seq, float32 latency_ms, then float32 frames_shape"}
-RADIUS_LAYOUT = {**LAYOUT, "prediction": LAYOUT["prediction"] + ", then float32 radius_shape"}
+
+
+def binary_layout(radius: bool, positions: bool) -> dict[str, str]:
+    """The ready message's description of the binary frames this stream will get."""
+    prediction = "int64 seq, float32 latency_ms, then float32 frames_shape"
+    prediction += ", then float32 positions_shape" if positions else ""
+    prediction += ", then float32 radius_shape" if radius else ""
+    return {"pose": "int64 seq, then float32 pose_shape, little-endian", "prediction": prediction}
 
 
 def decode_pose(data: bytes, values: int) -> tuple[int, np.ndarray]:
@@ -24,7 +29,9 @@ def decode_pose(data: bytes, values: int) -> tuple[int, np.ndarray]:
     return seq, np.frombuffer(data, dtype="<f4", offset=POSE_HEADER.size).reshape(1, -1, 3)
 
 
-def encode_prediction(seq: int, latency_ms: float, frames: np.ndarray, radius: np.ndarray | None = None) -> bytes:
-    """Header, frames, then the radii when the stream asked for an uncertainty."""
-    radii = b"" if radius is None else radius.astype("<f4").tobytes()
-    return PREDICTION_HEADER.pack(seq, latency_ms) + frames.astype("<f4").tobytes() + radii
+def encode_prediction(seq: int, latency_ms: float, frames: np.ndarray, radius: np.ndarray | None = None,
+                      positions: np.ndarray | None = None) -> bytes:
+    """Header, frames, an angle model's positions (output 'both'), then the radii when asked."""
+    parts = [PREDICTION_HEADER.pack(seq, latency_ms), frames.astype("<f4").tobytes()]
+    parts += [a.astype("<f4").tobytes() for a in (positions, radius) if a is not None]
+    return b"".join(parts)

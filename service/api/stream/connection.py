@@ -16,7 +16,7 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.api.errors import ErrorCode, ServiceError
 from service.api.security import key_matches, offered_key
-from service.api.stream.codec import LAYOUT, RADIUS_LAYOUT, decode_pose, encode_prediction
+from service.api.stream.codec import binary_layout, decode_pose, encode_prediction
 from service.api.stream.messages import MESSAGE_TYPES, error_message, parse_hello
 from service.engine import Engine
 from service.errors import DomainError
@@ -195,15 +195,20 @@ class StreamConnection:
         model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt, hello.uncertainty)
         self.session = self.engine.streams.open(model, horizon, fmt, hello.every, hello.uncertainty)
         self.binary = hello.encoding == "f32"
-        joints = fmt.joints_in(model.card)  # answers come in the layout the poses came in
-        ready = {"type": "ready", "session_id": self.session.session_id, "model": model.card.name,
-                 "horizon": horizon, "fps": model.card.fps, "input_frames": model.card.input_frames,
-                 "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame, "encoding": hello.encoding,
-                 "pose_shape": [joints, 3], "frames_shape": [horizon, joints, 3]}
+        card = model.card
+        joints = fmt.joints_in(card)  # answers come in the layout the poses came in
+        positions_shape = fmt.positions_shape(card, horizon)
+        frames_shape = positions_shape if fmt.output == "positions" else [horizon, joints, 3]
+        ready = {"type": "ready", "session_id": self.session.session_id, "model": card.name,
+                 "horizon": horizon, "fps": card.fps, "input_frames": card.input_frames,
+                 "units": fmt.frames_units(card), "layout": fmt.layout, "frame": fmt.frame, "output": fmt.output,
+                 "encoding": hello.encoding, "pose_shape": [joints, 3], "frames_shape": frames_shape}
         if hello.uncertainty is not None:
             ready |= {"uncertainty": hello.uncertainty, "radius_shape": [horizon, joints]}
+        if fmt.output == "both":
+            ready["positions_shape"] = positions_shape
         if self.binary:
-            ready["binary"] = LAYOUT if hello.uncertainty is None else RADIUS_LAYOUT
+            ready["binary"] = binary_layout(hello.uncertainty is not None, fmt.output == "both")
         self.outbox.put_control(orjson.dumps(ready).decode())
 
     def _on_pose(self, body: dict) -> None:
@@ -257,10 +262,12 @@ class StreamConnection:
             latency_ms = (time.perf_counter() - started) * 1000
             METRICS.stream_prediction_seconds.labels(model=session.model.card.name).observe(latency_ms / 1000)
             if self.binary:
-                message = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius)
+                message = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius, forecast.positions)
             else:
                 body = {"type": "prediction", "seq": seq, "frames": forecast.frames, "latency_ms": round(latency_ms, 3)}
                 if forecast.radius is not None:
                     body["radius"] = forecast.radius
+                if forecast.positions is not None:
+                    body["positions"] = forecast.positions
                 message = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
             self.outbox.put_prediction(message)

@@ -26,7 +26,7 @@ class Hello(ModelSelection):
 
     @property
     def pose_format(self) -> PoseFormat:
-        return PoseFormat(units=self.units, layout=self.layout, frame=self.frame)
+        return PoseFormat(units=self.units, layout=self.layout, frame=self.frame, output=self.output)
 
 
 def parse_hello(body: dict) -> Hello:
