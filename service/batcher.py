@@ -25,7 +25,8 @@ class _Pending:
 
 class MicroBatcher:
     """Continuous batching: a window goes to a free lane at once; batches (up to `max_batch`) form only
-    from what queued while every lane was busy, so a lone stream never waits for company.
+    from what queued while every lane was busy, so a lone stream never waits for company. A lone window
+    that finds the queue empty and a lane free runs from its caller's task, skipping the collector.
 
     One collector task per model; inference runs in `lanes` worker threads, so the event loop
     keeps serving and, with more than one lane, a batch need not wait for the previous one to finish.
@@ -46,17 +47,16 @@ class MicroBatcher:
         self._worker = asyncio.get_running_loop().create_task(self._run())
 
     async def stop(self) -> None:
-        """Finishes what is queued, then stops the worker."""
-        if self._worker is None:
-            return
-        await self._queue.join()
-        self._worker.cancel()
-        try:
-            await self._worker
-        except asyncio.CancelledError:
-            pass
+        """Finishes what is queued, then stops the collector and the lanes."""
+        if self._worker is not None:
+            await self._queue.join()
+            self._worker.cancel()
+            try:
+                await self._worker
+            except asyncio.CancelledError:
+                pass
+            self._worker = None
         self._executor.shutdown(wait=True)
-        self._worker = None
 
     async def predict(self, windows: np.ndarray) -> np.ndarray:
         """(n, input_frames, joints*3) float32 mm -> (n, horizon, joints*3): queued window by window."""
@@ -65,18 +65,23 @@ class MicroBatcher:
             raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued; retry shortly")
         loop = asyncio.get_running_loop()
         now = time.perf_counter()
-        futures = []
-        for window in windows:
-            future = loop.create_future()
-            self._queue.put_nowait(_Pending(window, future, now))
-            futures.append(future)
-        return np.stack(await asyncio.gather(*futures))
+        pending = [_Pending(window, loop.create_future(), now) for window in windows]
+        if len(pending) == 1 and self._queue.empty() and not self._free_lanes.locked():
+            await self._free_lanes.acquire()  # free: taken at once, no hop through the collector task
+            try:
+                await self._infer(loop, pending)
+            finally:
+                self._free_lanes.release()
+            return (await pending[0].future)[None]
+        for item in pending:
+            self._queue.put_nowait(item)
+        return np.stack(await asyncio.gather(*(item.future for item in pending)))
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
         while True:
-            await self._free_lanes.acquire()  # collect only when a lane can take the batch at once
             batch = [await self._queue.get()]
+            await self._free_lanes.acquire()  # the batch forms while every lane is busy
             while len(batch) < self.max_batch and not self._queue.empty():  # what waited meanwhile; no waiting
                 batch.append(self._queue.get_nowait())
             task = loop.create_task(self._infer_and_release(loop, batch))

@@ -65,6 +65,30 @@ def test_lanes_bound_how_many_batches_run_at_once(registry, monkeypatch, lanes):
     assert most[0] == lanes
 
 
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_a_lone_window_runs_without_the_collector_and_a_busy_one_waits_for_it(registry, lanes):
+    """Not started (no collector task): a window that finds a lane free is answered from its caller's task;
+    one that finds every lane busy is queued for the collector, which then batches it."""
+    model, inputs = windows(registry, 2 + lanes)  # one alone, then one more than the lanes at once
+    batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=lanes)
+
+    async def scenario() -> tuple[np.ndarray, bool]:
+        try:
+            alone = await asyncio.wait_for(batcher.predict(inputs[:1]), 5)
+            busy = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
+            await asyncio.sleep(0.2)
+            waiting = not busy[-1].done()  # every lane taken by the others: it is in the queue
+            batcher.start()
+            answers = await asyncio.wait_for(asyncio.gather(*busy), 5)
+            return np.concatenate([alone, *answers]), waiting
+        finally:
+            await batcher.stop()
+
+    answers, waited = asyncio.run(scenario())
+    np.testing.assert_allclose(answers, model.predict(inputs), atol=1e-3)
+    assert waited
+
+
 def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_are_busy(registry, monkeypatch):
     real_predict = LoadedModel.predict
     sizes: list[int] = []

@@ -1,0 +1,82 @@
+"""The MGCN paper's Table I (joint angles, Euler MAE) reproduced on S11, and the angle model's MPJPE through
+forward kinematics beside a position model's (Table II's "ours" row).
+
+    python bench/angle_table.py service/models/h36m-small-expmap-t10.onnx service/models/h36m-small-t10.onnx
+
+The paper's 4 main actions and the 15-action average, at 80 / 160 / 320 / 400 ms, zero velocity in brackets,
+under `srnn8` and `256`; the paper's average (measured on S5; S5 is not in the shared data) beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.data import get_dataset, load_sequences  # noqa: E402
+from model.evaluate import load_predictor  # noqa: E402
+from model.evaluation import evaluate  # noqa: E402
+
+MS = (80, 160, 320, 400)
+MAIN_ACTIONS = ("walking", "eating", "smoking", "discussion")
+PAPER_AVERAGE_MAE = (0.26, 0.49, 0.81, 0.92)  # Zhou et al., Table I, "ours", 15-action average on S5
+PROTOCOLS = ("srnn8", "256")
+
+
+def scores(path: Path, folder: str, data_root: Path | None) -> tuple[dict, str]:
+    """({protocol: {action: entry}}, representation) of one model on `folder`, at 10 frames."""
+    predict, about = load_predictor(path)
+    representation = about.get("representation", "positions")
+    spec = get_dataset("h36m")
+    sequences = load_sequences(spec, [folder], data_root, representation=representation)
+    return evaluate(predict, spec, sequences, 10, PROTOCOLS, representation=representation), representation
+
+
+def cells(entry: dict, metric: str, digits: int) -> str:
+    model, zero = entry["model"][metric], entry["zero_velocity"][metric]
+    return " | ".join(f"{model[ms]:.{digits}f} ({zero[ms]:.{digits}f})" for ms in MS)
+
+
+def table_i(results: dict, name: str) -> str:
+    lines = []
+    for protocol in PROTOCOLS:
+        lines += [f"**{name}, `{protocol}` windows, Euler MAE (rad), zero velocity in brackets**", "",
+                  "| action | 80 ms | 160 ms | 320 ms | 400 ms |", "|---|---|---|---|---|"]
+        table = results[protocol]
+        lines += [f"| {action} | {cells(table[action], 'mae', 3)} |" for action in MAIN_ACTIONS]
+        lines.append(f"| **average, 15 actions** | {cells(table['average'], 'mae', 3)} |")
+        lines += ["| MGCN paper (S5), average | " + " | ".join(f"{v:.2f}" for v in PAPER_AVERAGE_MAE) + " |", ""]
+    return "\n".join(lines)
+
+
+def fk_beside_positions(angle_results: dict, angle_name: str, position_results: dict, position_name: str) -> str:
+    lines = ["**32-joint MPJPE (mm), 15-action average: the angle model through forward kinematics beside a "
+             "position model, zero velocity in brackets**", "",
+             "| model | protocol | 80 ms | 160 ms | 320 ms | 400 ms |", "|---|---|---|---|---|---|"]
+    for protocol in PROTOCOLS:
+        lines.append(f"| {angle_name} (angles, FK) | {protocol} | {cells(angle_results[protocol]['average'], 'fk', 1)} |")
+        lines.append(f"| {position_name} (positions) | {protocol} | "
+                     f"{cells(position_results[protocol]['average'], 'full', 1)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("angle_model", type=Path, help="a 10-frame expmap model (.onnx or .pt)")
+    parser.add_argument("position_model", type=Path, nargs="?", help="a position model to set the FK MPJPE beside")
+    parser.add_argument("--folder", default="S11")
+    parser.add_argument("--data-root", type=Path, default=None)
+    args = parser.parse_args(argv)
+    angles, representation = scores(args.angle_model, args.folder, args.data_root)
+    if representation != "expmap":
+        raise SystemExit(f"{args.angle_model} predicts {representation}, not joint angles")
+    print(table_i(angles, args.angle_model.stem))
+    if args.position_model:
+        positions, _ = scores(args.position_model, args.folder, args.data_root)
+        print(fk_beside_positions(angles, args.angle_model.stem, positions, args.position_model.stem))
+
+
+if __name__ == "__main__":
+    main()
