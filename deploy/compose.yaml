@@ -10,6 +10,8 @@ x-replica: &replica
     MGCN_HOST: 0.0.0.0
     MGCN_SESSION_STORE: redis://redis:6379/0
     MGCN_API_KEY: ${MGCN_API_KEY:-}
+    MGCN_DRAIN_S: "3"   # on stop, /readyz fails first: HAProxy's checks (1 s, fall 2) take it out of rotation
+  stop_grace_period: 20s
   depends_on:
     redis:
       condition: service_healthy

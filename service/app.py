@@ -132,6 +132,7 @@ def create_app(settings: Settings | None = None, registry: ModelRegistry | None 
                   description="Predicts the next 400 ms or 1 s of human motion from the latest 10 poses (25 fps).")
     app.state.settings = settings
     app.state.streams = set()
+    app.state.draining = False  # set by SIGTERM while MGCN_DRAIN_S runs: /readyz answers 503
     install_error_handlers(app)
     app.include_router(ops.health)
     app.include_router(ops.metrics)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import contextlib
 import logging
 import signal
@@ -27,9 +28,20 @@ log = logging.getLogger("service")
 class GracefulServer(uvicorn.Server):
     """On SIGTERM: stop accepting, close websocket streams with 1001, let in-flight requests finish, exit 0."""
 
-    def __init__(self, config: uvicorn.Config, app, models: list[str]) -> None:
+    def __init__(self, config: uvicorn.Config, app, models: list[str], drain_s: float = 0.0) -> None:
         super().__init__(config)
-        self.service_app, self.models = app, models
+        self.service_app, self.models, self.drain_s = app, models, drain_s
+        self.loop: asyncio.AbstractEventLoop | None = None
+
+    def handle_exit(self, sig: int, frame) -> None:
+        """With a drain time, the first signal only marks the service not ready (a balancer takes it out of
+        rotation while it still answers); the stop itself follows after drain_s. A second signal stops now."""
+        if self.drain_s > 0 and not self.service_app.state.draining and self.loop is not None:
+            self.service_app.state.draining = True
+            log.info("draining", extra={"seconds": self.drain_s})
+            self.loop.call_later(self.drain_s, super().handle_exit, sig, None)
+            return
+        super().handle_exit(sig, frame)
 
     @contextlib.contextmanager
     def capture_signals(self) -> Iterator[None]:
@@ -46,6 +58,7 @@ class GracefulServer(uvicorn.Server):
                 signal.signal(sig, handler)
 
     async def startup(self, sockets=None) -> None:
+        self.loop = asyncio.get_running_loop()
         await super().startup(sockets)
         if self.started:  # the port is bound: only now is the service ready
             log.info("ready", extra={"models": self.models, "port": self.config.port})
@@ -69,7 +82,7 @@ def serve_on(settings: Settings, sockets: list[socket.socket] | None = None) -> 
                             ws_max_size=settings.max_body_bytes, ws_per_message_deflate=settings.ws_compression,
                             timeout_graceful_shutdown=settings.shutdown_timeout_s,
                             access_log=False, lifespan="on")
-    server = GracefulServer(config, app, sorted(registry.models))
+    server = GracefulServer(config, app, sorted(registry.models), settings.drain_s)
     server.run(sockets=sockets)  # uvicorn picks uvloop when installed (uvicorn[standard])
     sys.exit(0 if server.started else 1)
 

@@ -47,6 +47,10 @@ class Settings(BaseSettings):
     api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="grace for in-flight work on SIGTERM")
+    drain_s: float = Field(0.0, ge=0, le=300, description="on SIGTERM, keep serving this long with /readyz "
+                                                          "answering 503 'draining' before the port closes, so a "
+                                                          "balancer's health checks take the replica out of "
+                                                          "rotation first (deploy/haproxy.cfg: 2 s)")
 
     @field_validator("session_store")
     @classmethod

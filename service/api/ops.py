@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 from prometheus_client import CONTENT_TYPE_LATEST
 from starlette.responses import Response
 
@@ -23,11 +23,15 @@ def healthz() -> Response:
 
 
 @health.get("/readyz", response_model=Health, responses={503: {"description": "not ready"}})
-async def readyz(engine: MaybeEngineDep) -> Response:
+async def readyz(engine: MaybeEngineDep, request: Request) -> Response:
     """Ready: every model loaded and warmed up. With the session store unreachable the service stays in
-    rotation (stateless predictions and streams still work) and says why: status "degraded"."""
+    rotation (stateless predictions and streams still work) and says why: status "degraded". While a
+    SIGTERM drains (MGCN_DRAIN_S), 503 "draining": requests are still served, but a balancer should stop
+    sending them."""
     if engine is None:
         return json_response({"status": "not ready", "detail": "starting"}, 503)
+    if request.app.state.draining:
+        return json_response({"status": "not ready", "detail": "draining: shutting down"}, 503)
     problem = await engine.sessions.problem()
     return json_response({"status": "degraded", "detail": problem} if problem else {"status": "ready"})
 

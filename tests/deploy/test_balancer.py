@@ -30,11 +30,12 @@ def cluster(start_server, redis_server):
     binary = shutil.which("haproxy")
     if binary is None:
         pytest.skip("haproxy is not installed (Debian: apt install haproxy; .ci/run installs it)")
-    replicas = [start_server(MGCN_SESSION_STORE=redis_server.url) for _ in range(2)]
+    env = {"MGCN_SESSION_STORE": redis_server.url, "MGCN_DRAIN_S": "3"}  # as deploy/compose.yaml runs them
+    replicas = [start_server(**env) for _ in range(2)]
     port = free_port()
-    env = {**os.environ, "MGCN_BALANCER_BIND": f"127.0.0.1:{port}",
+    balancer_env = {**os.environ, "MGCN_BALANCER_BIND": f"127.0.0.1:{port}",
            "MGCN_REPLICA_1": f"127.0.0.1:{replicas[0][2]}", "MGCN_REPLICA_2": f"127.0.0.1:{replicas[1][2]}"}
-    balancer = subprocess.Popen([binary, "-db", "-f", str(CONFIG)], env=env, stdout=subprocess.DEVNULL,
+    balancer = subprocess.Popen([binary, "-db", "-f", str(CONFIG)], env=balancer_env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 20
@@ -47,7 +48,7 @@ def cluster(start_server, redis_server):
     time.sleep(1.5)  # both replicas marked up by their first health checks
 
     def restart(index: int) -> None:
-        replicas[index] = start_server(port=replicas[index][2], MGCN_SESSION_STORE=redis_server.url)
+        replicas[index] = start_server(port=replicas[index][2], **env)
 
     yield {"balancer": base, "replicas": replicas, "restart": restart}
     balancer.terminate()
@@ -123,7 +124,7 @@ def test_a_rolling_restart_under_steady_traffic_fails_no_request(cluster):
         for index in (0, 1):
             time.sleep(1.0)
             process = replicas[index][0]
-            process.send_signal(signal.SIGTERM)  # drains: stops accepting, finishes what it has, exit 0
+            process.send_signal(signal.SIGTERM)  # drains: out of rotation, stops accepting, finishes, exit 0
             assert process.wait(timeout=30) == 0
             cluster["restart"](index)
             time.sleep(1.5)  # marked up again by the balancer's health check

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import httpx
@@ -21,6 +23,18 @@ def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server)
         assert answer.status_code == 200 and len(answer.json()["frames"]) == horizon
 
     assert stream_then_sigterm(process, port, poses) == 1001
+    assert process.wait(timeout=15) == 0
+
+
+def test_a_drain_answers_not_ready_but_still_serves_then_stops(start_server):
+    process, base, _ = start_server(MGCN_DRAIN_S="2")
+    body = {"poses": walking_poses().tolist(), "horizon": 10}
+    process.send_signal(signal.SIGTERM)
+    time.sleep(0.5)
+    ready = httpx.get(f"{base}/readyz", timeout=5)
+    assert ready.status_code == 503 and "draining" in ready.json()["detail"]
+    assert httpx.post(f"{base}/v1/predict", json=body, timeout=10).status_code == 200  # still in service
+    assert process.poll() is None
     assert process.wait(timeout=15) == 0
 
 
