@@ -173,7 +173,9 @@ class ModelRegistry:
     def __init__(self, models: list[LoadedModel]) -> None:
         self.models = {m.card.name: m for m in models}
         self._defaults: dict[int, LoadedModel] = {}
-        for model in sorted(models, key=lambda m: (m.card.skeleton != "h36m", m.card.name)):
+        # the default for a horizon: a Human3.6M position model (angle models are asked for by name)
+        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.skeleton != "h36m",
+                                                   m.card.name)):
             self._defaults.setdefault(model.card.horizon, model)
 
     @classmethod

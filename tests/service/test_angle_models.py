@@ -63,6 +63,13 @@ def test_models_say_their_representation(client):
     assert models["h36m-small-t10"]["representation"] == "positions"
 
 
+def test_the_default_model_stays_a_position_model(client):
+    """The angle model's name sorts first; a request without a model name still gets positions."""
+    assert client.get("/v1/models").json()["default_by_horizon"]["10"] == "h36m-small-t10"
+    response = client.post("/v1/predict", json={"poses": np.zeros((10, 22, 3)).tolist(), "horizon": 10})
+    assert response.status_code == 200 and response.json()["model"] == "h36m-small-t10"
+
+
 def test_model_layout_answers_exp_maps_of_the_model_joints(client, angle_models_dir):
     poses = joint_angles()
     body = predict(client, poses)
