@@ -22,6 +22,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
     predict, about = load_predictor(args.model)
+    if about["representation"] != "positions":
+        raise SystemExit(f"{args.model}: radii are calibrated for joint positions; this is an "
+                         f"{about['representation']} model")
     card = json.loads(args.model.with_suffix(".json").read_text())
     spec = get_dataset(about["dataset"])
     root = args.data_root or default_data_root()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from model.calibration import calibrate, conformal_quantile, coverage_and_width, make_scale
 
@@ -44,3 +45,11 @@ def test_adaptive_radii_are_tighter_than_fixed_ones_where_errors_follow_speed():
         assert abs(coverage.mean() - 0.9) < 0.02
         widths[kind] = width.mean()
     assert widths["speed5"] < 0.95 * widths["fixed"]
+
+
+def test_calibrating_an_angle_model_is_refused_with_the_reason(angle_models_dir):
+    from model.calibrate import main
+
+    with pytest.raises(SystemExit) as refusal:
+        main([str(angle_models_dir / "h36m-fresh-expmap-t10.onnx")])
+    assert "expmap model" in str(refusal.value)
