@@ -11,8 +11,7 @@ def test_bundled_models_load_with_defaults_per_horizon(registry):
     assert registry.horizons() == [10, 25]
     assert registry.resolve(None, 10).card.horizon == 10
     assert registry.resolve(None, 25).card.skeleton == "h36m"
-    cmu = next(name for name in registry.models if name.startswith("cmu"))
-    assert registry.resolve(cmu, 10).card.horizon == 25  # a longer model serves a shorter horizon
+    assert registry.resolve("cmu-small-t25", 10).card.horizon == 25  # a longer model serves a shorter horizon
     with pytest.raises(UnknownModel) as unknown:
         registry.resolve("nope", 10)
     assert unknown.value.details == {"models": sorted(registry.models)}
