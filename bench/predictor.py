@@ -155,7 +155,7 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
 
 
 def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> list[dict]:
-    """Dynamic INT8 of each shipped model: latency and the validation MPJPE change (data permitting)."""
+    """Dynamic INT8 of each shipped position model: latency and the validation MPJPE change (data permitting)."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
     from model.data import default_data_root, get_dataset, load_split
@@ -164,6 +164,8 @@ def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> li
     rows = []
     for path in sorted(models_dir.glob("*.onnx")):
         card = json.loads(path.with_suffix(".json").read_text())
+        if card.get("representation", "positions") != "positions":  # scored in mm here; angle models in rad
+            continue
         quantised = folder / f"{path.stem}.int8.onnx"
         quantize_dynamic(str(path), str(quantised), weight_type=QuantType.QInt8)
         row = {"model": card["name"]}

@@ -25,7 +25,8 @@ def test_models_list_every_model_with_its_card(client, registry):
     body = client.get("/v1/models").json()
     assert {m["name"] for m in body["models"]} == set(registry.models)
     for model in body["models"]:
-        assert model["input_frames"] == 10 and model["fps"] == 25 and model["units"] == "mm"
+        assert model["input_frames"] == 10 and model["fps"] == 25
+        assert model["units"] == {"positions": "mm", "expmap": "rad"}[model["representation"]]
         assert len(model["skeleton"]["joint_names"]) == len(model["skeleton"]["parents"])
         assert model["accuracy"] is not None
     assert set(body["default_by_horizon"]) >= {"10", "25"}
