@@ -16,21 +16,20 @@ from torch import nn
 
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.data.sequences import Representation
-from model.evaluation import evaluate
+from model.evaluation import evaluate, scorer
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
 from model.calibration import calibrate_predictor, calibrate_world
 from model.checkpoint import load_checkpoint, torch_predictor
-from model.evaluation import scorer
 from model.mgcn import MGCN, GraphConvLayer, node_layout
 from model.skeleton import get_angle_nodes, get_skeleton
 from model.windows import INPUT_FRAMES
+from service.registry import REPRESENTATION_UNITS as UNITS
 
 OPSET = 17
 # onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
 # reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
 PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
-UNITS = {"positions": "mm", "expmap": "rad"}
 MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
 
 

@@ -12,6 +12,4 @@ __all__ = ["expmap_to_rotmat", "forward_kinematics"]
 
 def forward_kinematics(rows: np.ndarray, skeleton: Skeleton) -> np.ndarray:
     """(frames, values_per_frame) exp-map rows -> (frames, joints, 3) positions in mm (see forward_kinematics_tree)."""
-    if rows.ndim != 2 or rows.shape[1] != skeleton.values_per_frame:
-        raise ValueError(f"expected (frames, {skeleton.values_per_frame}) rows, got {rows.shape}")
     return forward_kinematics_tree(rows, skeleton.parents, skeleton.offsets_mm)

@@ -10,35 +10,31 @@ from __future__ import annotations
 import numpy as np
 
 from service.errors import InvalidPoses
-from service.frames import MM_PER
+from service.frames import MAX_WORLD_MM, MM_PER, PoseFormat, check_finite, check_values
 from service.kinematics import forward_kinematics_tree
 from service.registry import ModelCard
-
-MAX_TRANSLATION_MM = 1.0e7  # the root translation triplet of a whole exp-map row (zeroed: the model frame)
-
 
 def _joint_columns(card: ModelCard) -> np.ndarray:
     """Row columns of the model layout's joints, joint-major then x, y, z."""
     return (3 + 3 * np.asarray(card.used_joints)[:, None] + np.arange(3)).reshape(-1)
 
 
-def angles_in(poses: np.ndarray, layout: str, card: ModelCard) -> np.ndarray:
+def angles_in(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> np.ndarray:
     """(n, joints_in, 3) exp-maps (rad) -> (n, nodes) float32 network rows; bad input raises InvalidPoses.
 
     Layout "model": the card's joints in its order; otherwise the whole row as triplets (the first one the
     root translation in mm, which the model frame drops, as it drops the root rotation).
     """
     angles = card.angles
-    whole = layout != "model"
-    expected = angles.values_per_frame // 3 if whole else card.joints
+    whole = fmt.layout != "model"
+    expected = fmt.joints_in(card)
     if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
-        raise InvalidPoses(f"expected exp-maps of shape [frames][{expected}][3] for layout {layout}, "
+        raise InvalidPoses(f"expected exp-maps of shape [frames][{expected}][3] for layout {fmt.layout}, "
                            f"got {list(poses.shape)}")
-    if not np.isfinite(poses).all():
-        raise InvalidPoses("poses contain NaN or infinite values")
+    check_finite(poses)
+    if whole:  # the root translation, in mm, is bounded as world positions are
+        check_values(poses[:, 0], MAX_WORLD_MM)
     rotations = poses[:, 1:] if whole else poses
-    if whole and np.abs(poses[:, 0]).max(initial=0.0) > MAX_TRANSLATION_MM:
-        raise InvalidPoses(f"the root translation is beyond {MAX_TRANSLATION_MM:g} mm")
     longest = np.linalg.norm(rotations, axis=-1).max(initial=0.0)
     if angles.max_rotation_rad is not None and longest > angles.max_rotation_rad:
         raise InvalidPoses(f"an exp-map vector is {longest:.3f} rad long; model {card.name} takes rotations of at "

@@ -23,6 +23,15 @@ class Forecast:
     radius: np.ndarray | None  # (horizon, joints_out), the client's units, when an uncertainty was asked
     positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's output "both"
 
+    def fields(self) -> dict:
+        """frames, and radius or positions where the request asked for them: the answer's JSON fields."""
+        fields = {"frames": self.frames}
+        if self.radius is not None:
+            fields["radius"] = self.radius
+        if self.positions is not None:
+            fields["positions"] = self.positions
+        return fields
+
 
 class Engine:
     """Models, their micro-batchers and the session stores; every method raises domain errors only."""
@@ -70,7 +79,7 @@ class Engine:
         except (ValueError, TypeError):
             raise InvalidPoses("poses must be a [frames][joints][3] array of numbers") from None
         if model.card.representation == "expmap":
-            return angles.angles_in(array, fmt.layout, model.card), None
+            return angles.angles_in(array, fmt, model.card), None
         return to_model_frame(array, fmt, model.card)
 
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,

@@ -64,9 +64,14 @@ def _rot_y(heading: np.ndarray) -> np.ndarray:
     return np.stack([c, zero, s, zero, one, zero, -s, zero, c], axis=-1).reshape(-1, 3, 3)
 
 
-def _check_values(poses: np.ndarray, limit_mm: float) -> None:
+def check_finite(poses: np.ndarray) -> None:
     if not np.isfinite(poses).all():
         raise InvalidPoses("poses contain NaN or infinite values")
+
+
+def check_values(poses: np.ndarray, limit_mm: float) -> None:
+    """Finite, and no coordinate beyond `limit_mm`; bad input raises InvalidPoses."""
+    check_finite(poses)
     if np.abs(poses).max(initial=0.0) > limit_mm:
         raise InvalidPoses(f"poses contain coordinates beyond {limit_mm:g} mm")
 
@@ -82,7 +87,7 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
         raise InvalidPoses(f"expected poses of shape [frames][{expected}][3] for layout {fmt.layout}, "
                         f"got {list(poses.shape)}")
     mm = poses.astype(np.float64) * MM_PER[fmt.units]
-    _check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
+    check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
     motion = None
     if fmt.frame == "world":
         root_joint, (hip_a, hip_b) = 0, card.hips
@@ -91,7 +96,7 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
         heading = np.arctan2(-hips[:, 2], hips[:, 0])
         mm = np.einsum("njc,ncd->njd", mm - root[:, None], _rot_y(heading))  # p @ R(h) == R(-h) p
         motion = np.concatenate([root, heading[:, None]], axis=1)
-        _check_values(mm, MAX_MODEL_FRAME_MM)
+        check_values(mm, MAX_MODEL_FRAME_MM)
     if fmt.layout != "model":
         mm = mm[:, list(card.used_joints)]
     return mm.reshape(len(mm), -1).astype(np.float32), motion

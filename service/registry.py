@@ -26,7 +26,7 @@ class ModelLoadError(RuntimeError):
 
 
 @dataclass(frozen=True)
-class AngleNodes:
+class CardAngles:
     """Which exp-map row columns an angle model predicts; every other column holds `fixed_row`'s value (the
     training data keeps them constant, the global translation and rotation included: zero)."""
 
@@ -39,7 +39,7 @@ class AngleNodes:
         return len(self.fixed_row)
 
     @classmethod
-    def from_card(cls, angles: dict) -> "AngleNodes":
+    def from_card(cls, angles: dict) -> "CardAngles":
         limit = angles.get("max_rotation_rad")
         result = cls(tuple(int(d) for d in angles["dims"]), np.asarray(angles["fixed_row"], np.float64),
                      None if limit is None else float(limit))
@@ -70,7 +70,7 @@ class ModelCard:
     full_tree_parents: tuple[int, ...]
     offsets_mm: np.ndarray | None  # (full_tree_joints, 3) bone offsets: angle models' forward kinematics
     representation: str = "positions"  # "positions" (mm) or "expmap" (joint angles, rad)
-    angles: AngleNodes | None = None  # an expmap model's nodes
+    angles: CardAngles | None = None  # an expmap model's nodes
 
     @property
     def joints(self) -> int:
@@ -104,7 +104,7 @@ class ModelCard:
                 offsets_mm=(np.asarray(skeleton["offsets_mm"], np.float64).reshape(-1, 3)
                             if "offsets_mm" in skeleton else None),
                 representation=str(card.get("representation", "positions")),
-                angles=AngleNodes.from_card(card["angles"]) if card.get("angles") else None,
+                angles=CardAngles.from_card(card["angles"]) if card.get("angles") else None,
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None

@@ -96,21 +96,31 @@ def models_dir():
     return BUNDLED_MODELS
 
 
+def fresh_network(horizon: int, representation: str = "positions"):
+    """A freshly initialised `small` network (seed 0) whose batch norms have real statistics from a few
+    train-mode passes over inputs of its representation's scale (mm or rad), returned in eval mode."""
+    import torch
+
+    from model import build_model
+
+    torch.manual_seed(0)
+    network = build_model("small", horizon=horizon, representation=representation)
+    nodes, scale = (66, 200.0) if representation == "positions" else (48, 0.5)
+    network.train()
+    with torch.no_grad():
+        for _ in range(3):
+            network(torch.randn(64, 10, nodes) * scale)
+    return network.eval()
+
+
 @pytest.fixture(scope="session")
 def angle_models_dir(tmp_path_factory) -> Path:
     """A models folder with a freshly initialised angle (exp-map) network exported by the real export path, and
     the shipped position model for T=10; the round trip is checked against onnxruntime and FK directly."""
-    torch = pytest.importorskip("torch", reason="exporting a network needs the training install")
-    from model import build_model
+    pytest.importorskip("torch", reason="exporting a network needs the training install")
     from model.export import attach_card, export_onnx, make_card, parity_error
 
-    torch.manual_seed(0)
-    network = build_model("small", horizon=10, representation="expmap")
-    network.train()
-    with torch.no_grad():  # batch norms get real statistics
-        for _ in range(3):
-            network(torch.randn(64, 10, 48) * 0.5)
-    network.eval()
+    network = fresh_network(10, "expmap")
     folder = tmp_path_factory.mktemp("angle-models")
     path = folder / "h36m-fresh-expmap-t10.onnx"
     export_onnx(network, path)

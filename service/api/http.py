@@ -60,16 +60,6 @@ async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
     return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses, body.uncertainty)
 
 
-def _forecast_fields(forecast: Forecast) -> dict:
-    """frames, and radius or positions where the request asked for them."""
-    fields = {"frames": forecast.frames}
-    if forecast.radius is not None:
-        fields["radius"] = forecast.radius
-    if forecast.positions is not None:
-        fields["positions"] = forecast.positions
-    return fields
-
-
 def _prediction_body(model, horizon: int, fmt: PoseFormat, started: float, **frames) -> dict:
     return {"model": model.card.name, "horizon": horizon, "fps": model.card.fps, "units": fmt.frames_units(model.card),
             **frames,
@@ -81,7 +71,7 @@ async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     """The next `horizon` poses after the 10 given ones."""
     started = time.perf_counter()
     model, horizon, (forecast,) = await _predict(engine, body, [body.poses])
-    return json_response(_prediction_body(model, horizon, _format(body), started, **_forecast_fields(forecast)))
+    return json_response(_prediction_body(model, horizon, _format(body), started, **forecast.fields()))
 
 
 @api.post("/predict/batch", response_model=PredictionBatch)
@@ -129,7 +119,7 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
     if view.window is not None:
         (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world],
                                             meta.uncertainty)
-        prediction = _prediction_body(model, meta.horizon, fmt, started, **_forecast_fields(forecast))
+        prediction = _prediction_body(model, meta.horizon, fmt, started, **forecast.fields())
     return json_response({"buffered": view.buffered, "prediction": prediction})
 
 

@@ -7,21 +7,15 @@ import onnxruntime
 import pytest
 import torch
 
-from model import build_model
 from model.export import attach_card, export_onnx, make_card, parity_error
 from model.presets import make_config
+from tests.conftest import fresh_network
 
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
     """A freshly initialised small model with non-trivial batch-norm statistics, exported."""
-    torch.manual_seed(0)
-    network = build_model("small", horizon=25)
-    network.train()
-    with torch.no_grad():  # a few forward passes in train mode give the batch norms real statistics
-        for _ in range(3):
-            network(torch.randn(64, 10, 66) * 200)
-    reference = network.eval()
+    network = reference = fresh_network(25)
     path = tmp_path_factory.mktemp("export") / "fresh.onnx"
     export_onnx(network, path)
     assert any(isinstance(m, torch.nn.BatchNorm1d) for m in network.modules())  # exporting left it as it was
@@ -68,12 +62,7 @@ def test_the_card_travels_inside_the_file_and_beside_it(exported):
 def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, data_root):
     from model.export import export_checkpoint
 
-    torch.manual_seed(0)
-    network = build_model("small", horizon=10, representation="expmap")
-    network.train()
-    with torch.no_grad():
-        for _ in range(3):
-            network(torch.randn(64, 10, 48) * 0.5)
+    network = fresh_network(10, "expmap")
     checkpoint = tmp_path / "best.pt"
     torch.save({"config": network.config.to_dict(), "dataset": "h36m", "model": network.state_dict(), "epoch": 0,
                 "seconds": 0.0, "preset": "small"}, checkpoint)

@@ -264,10 +264,6 @@ class StreamConnection:
             if self.binary:
                 message = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius, forecast.positions)
             else:
-                body = {"type": "prediction", "seq": seq, "frames": forecast.frames, "latency_ms": round(latency_ms, 3)}
-                if forecast.radius is not None:
-                    body["radius"] = forecast.radius
-                if forecast.positions is not None:
-                    body["positions"] = forecast.positions
+                body = {"type": "prediction", "seq": seq, **forecast.fields(), "latency_ms": round(latency_ms, 3)}
                 message = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
             self.outbox.put_prediction(message)
