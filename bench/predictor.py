@@ -198,6 +198,8 @@ def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> 
     rows = []
     for path in sorted(models_dir.glob("h36m-*.onnx")):
         card = json.loads(path.with_suffix(".json").read_text())
+        if card.get("representation", "positions") != "positions":  # the peer forecasts positions
+            continue
         peer_path = peer_dir / PEER_GRAPHS[card["horizon"]]
         ours, theirs = session(path, threads), session(peer_path, threads)
         peer_input = theirs.get_inputs()[0]

@@ -24,12 +24,16 @@ def metric_labels(skeleton: Skeleton) -> dict[str, str]:
             "fk": f"{skeleton.num_joints}-joint MPJPE of the angles through forward kinematics, mm"}
 
 
-def load_predictor(path: Path) -> tuple[Predictor, dict]:
-    """A checkpoint (.pt) or ONNX model -> (predict, description with horizon and dataset)."""
+def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, dict]:
+    """A checkpoint (.pt) or ONNX model -> (predict, description with horizon and dataset); `threads` bounds an
+    ONNX model's threads (default: onnxruntime's, every core)."""
     if path.suffix == ".onnx":
         import onnxruntime
 
-        session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        options = onnxruntime.SessionOptions()
+        if threads is not None:
+            options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         meta = session.get_modelmeta().custom_metadata_map
         card = json.loads(meta["card"])
 

@@ -22,6 +22,7 @@ from model.metrics import FPS
 from model.calibration import calibrate_predictor, calibrate_world
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.mgcn import MGCN, GraphConvLayer, node_layout
+from model.mirror import MirrorAveraged
 from model.skeleton import get_angle_nodes, get_skeleton
 from model.windows import INPUT_FRAMES
 from service.registry import REPRESENTATION_UNITS as UNITS
@@ -30,7 +31,8 @@ OPSET = 17
 # onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
 # reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
 PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
-MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
+MAX_ROTATION_RAD = 2 * np.pi
+Network = MGCN | MirrorAveraged  # what is exported: a network, or its test-time mirror average  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
 
 
 class FoldedNorm(nn.Module):
@@ -55,7 +57,7 @@ def _fold_norm(layer: GraphConvLayer) -> None:
     layer.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
 
 
-def fold_batch_norms(network: MGCN) -> MGCN:
+def fold_batch_norms(network: Network) -> Network:
     """The inference form of a network, as a copy: batch norms folded into scale-and-shift constants."""
     folded = copy.deepcopy(network).eval()
     for layer in folded.modules():
@@ -64,7 +66,7 @@ def fold_batch_norms(network: MGCN) -> MGCN:
     return folded
 
 
-def export_onnx(network: MGCN, path: Path) -> None:
+def export_onnx(network: Network, path: Path) -> None:
     """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis; `network` is untouched."""
     network = fold_batch_norms(network)
     config = network.config
@@ -91,7 +93,7 @@ def attach_card(path: Path, card: dict) -> None:
     path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
 
 
-def parity_error(network: MGCN, path: Path, observed: np.ndarray) -> float:
+def parity_error(network: Network, path: Path, observed: np.ndarray) -> float:
     """Largest |onnxruntime - PyTorch eval()| over the given windows, in the network's units."""
     session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
     ours = session.run(None, {"poses": observed.astype(np.float32)})[0]
@@ -130,7 +132,7 @@ def _angles_block(skeleton) -> dict:
             "max_rotation_rad": MAX_ROTATION_RAD}
 
 
-def make_card(name: str, network: MGCN, state: dict, validation: dict | None, parity: float) -> dict:
+def make_card(name: str, network: Network, state: dict, validation: dict | None, parity: float) -> dict:
     config = network.config
     skeleton = get_skeleton(config.skeleton)
     representation = config.representation
@@ -166,7 +168,7 @@ def validation_sequences(spec: DatasetSpec, root: Path | None,
         return None
 
 
-def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
+def validation_summary(network: Network, spec: DatasetSpec, sequences: list[Sequence]) -> dict:
     """Averages on the validation split under the dataset's test protocols and its selection protocol,
     model and zero velocity: full tree and used joints (positions), Euler MAE and FK MPJPE (angles)."""
     protocols = tuple(dict.fromkeys((*spec.test_protocols, spec.validation_protocol)))
@@ -180,9 +182,11 @@ def validation_summary(network: MGCN, spec: DatasetSpec, sequences: list[Sequenc
 
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
-                      preset: str | None = None) -> Path:
+                      preset: str | None = None, mirror_average: bool = False) -> Path:
     network, state = load_checkpoint(checkpoint)
     representation = network.config.representation
+    if mirror_average:  # the graph, its validation, parity and calibration are all of the averaged forecast
+        network = MirrorAveraged(network)
     state["preset"] = preset or state.get("preset") or state.get("args", {}).get("preset", "custom")
     name = name or f"{state['dataset']}-{state['preset']}-t{network.config.horizon}"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -197,7 +201,7 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         draft.unlink()
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.6f} {UNITS[representation]} "
                            f"(> {PARITY_LIMIT[representation]})")
-    card = make_card(name, network, state, validation, parity)
+    card = make_card(name, network, state, validation, parity) | {"mirror_average": mirror_average}
     if sequences is not None and representation == "positions":  # radii for "uncertainty" requests: split conformal on the validation windows
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
@@ -232,8 +236,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--name", help="model name (default: <dataset>-<preset>-t<horizon>)")
     parser.add_argument("--preset", help="preset name to record in the card (default: from the run's arguments)")
     parser.add_argument("--data-root", type=Path, default=None)
+    parser.add_argument("--mirror-average", action="store_true",
+                        help="position models: average the forecast with the mirrored forecast of the mirrored poses")
     args = parser.parse_args(argv)
-    path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset)
+    path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset, args.mirror_average)
     card = json.loads(path.with_suffix(".json").read_text())
     units = card["units"]
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), parity {card[f'parity_max_abs_{units}']:.6f} {units}")

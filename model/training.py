@@ -15,6 +15,7 @@ from typing import Callable, Literal
 import torch
 from torch import nn
 
+from model.mirror import Mirror
 from model.skeleton import Skeleton
 
 Precision = Literal["fp32", "bf16"]
@@ -29,6 +30,10 @@ class Recipe:
     reverse_probability: float = 0.0  # a window played backwards is also a plausible motion
     mirror_probability: float = 0.0  # left/right swapped, x negated
     clip: float = 1.0  # gradient norm clip
+    teacher_weight: float = 0.0  # weight of the loss against a teacher's forecast of the future frames
+
+
+Teacher = Callable[[torch.Tensor], torch.Tensor]  # observed frames -> forecast future frames, no gradient
 
 
 def cpu_flags() -> set[str]:
@@ -95,8 +100,7 @@ class Augmenter:
 
     def __init__(self, skeleton: Skeleton, recipe: Recipe, device: torch.device | str = "cpu") -> None:
         self.recipe = recipe
-        self.mirror = torch.tensor(skeleton.mirrored_used(), device=device)
-        self.lateral_flip = torch.tensor([-1.0, 1.0, 1.0], device=device)  # x is lateral (see Skeleton.hips)
+        self.mirror = Mirror(skeleton).to(device)
 
     @property
     def active(self) -> bool:
@@ -111,28 +115,40 @@ class Augmenter:
         windows = torch.where(reverse[:, None, None], windows.flip(1), windows)
         if not self.recipe.mirror_probability:  # angles are never mirrored (positions only)
             return windows
-        joints = windows.unflatten(-1, (-1, 3))
-        mirrored = joints[:, :, self.mirror] * self.lateral_flip
-        return torch.where(mirror[:, None, None, None], mirrored, joints).flatten(-2)
+        return torch.where(mirror[:, None, None], self.mirror(windows), windows)
 
 
 def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: Recipe,
-                    precision: Precision = "fp32", compile: bool = False) -> Callable[[torch.Tensor], torch.Tensor]:
-    """windows (batch, input_frames + horizon, J*3) mm -> the loss after one clipped optimiser step."""
+                    precision: Precision = "fp32", compile: bool = False,
+                    teacher: Teacher | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """windows (batch, input_frames + horizon, J*3) mm -> the loss after one clipped optimiser step.
+
+    With a teacher (distillation), the loss adds `recipe.teacher_weight` times the same loss between the
+    predicted future and the teacher's forecast from the same observed frames.
+    """
     observed_frames = model.config.input_frames
     device_type = next(model.parameters()).device.type
     loss = LOSSES[model.config.representation]
+    if (teacher is None) != (recipe.teacher_weight == 0):
+        raise ValueError("a teacher needs a teacher_weight, and a teacher_weight a teacher")
 
-    def loss_of(windows: torch.Tensor) -> torch.Tensor:
+    def loss_of(windows: torch.Tensor, taught: torch.Tensor | None) -> torch.Tensor:
         with torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             predicted = model.forward_sequence(windows[:, :observed_frames])
-        return loss(predicted, windows, recipe.velocity_weight)
+        total = loss(predicted, windows, recipe.velocity_weight)
+        if taught is not None:
+            total = total + recipe.teacher_weight * loss(predicted[:, observed_frames:], taught, recipe.velocity_weight)
+        return total
 
     forward = torch.compile(loss_of, dynamic=False) if compile else loss_of
     parameters = [p for p in model.parameters() if p.requires_grad]
 
     def step(windows: torch.Tensor) -> torch.Tensor:
-        loss = forward(windows)
+        taught = None
+        if teacher is not None:
+            with torch.no_grad():
+                taught = teacher(windows[:, :observed_frames])
+        loss = forward(windows, taught)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(parameters, recipe.clip, foreach=True)

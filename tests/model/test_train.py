@@ -69,3 +69,27 @@ def test_an_angle_model_refuses_mirroring(synthetic_root, tmp_path):
     with pytest.raises(SystemExit, match="mirroring"):
         mgcn_train(["--dataset", "h36m", "--horizon", "10", "--representation", "expmap", "--mirror", "0.5",
                     "--data-root", str(synthetic_root), "--out", str(tmp_path / "run")])
+
+
+def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(synthetic_root, tmp_path):
+    import torch
+
+    from model.checkpoint import load_checkpoint
+
+    common = ["--dataset", "h36m", "--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10",
+              "--threads", "1", "--epochs", "1", "--data-root", str(synthetic_root)]
+    mgcn_train(common + ["--horizon", "10", "--out", str(tmp_path / "first")])
+    source = tmp_path / "first" / "best.pt"
+    tuned = tmp_path / "tuned"
+    # learning rate 0: the weights stay those of --init (batch-norm statistics still adapt), with the teacher in the loss
+    mgcn_train(common + ["--horizon", "10", "--init", str(source), "--teacher", str(source), "--lr", "0",
+                         "--ema", "0.9", "--out", str(tuned)])
+    before, after = torch.load(source, weights_only=False), torch.load(tuned / "best.pt", weights_only=False)
+    weights = [name for name, _ in load_checkpoint(source)[0].named_parameters()]
+    assert weights and all(torch.equal(before["model"][n], after["model"][n]) for n in weights)
+    assert after["args"]["teacher"] == [str(source)]
+    with pytest.raises(SystemExit, match="fewer than 25"):
+        mgcn_train(common + ["--horizon", "25", "--teacher", str(source), "--out", str(tmp_path / "long")])
+    with pytest.raises(SystemExit, match="fixes the network"):
+        mgcn_train(common + ["--horizon", "25", "--init", str(source), "--out", str(tmp_path / "other")])
+

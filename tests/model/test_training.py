@@ -99,3 +99,24 @@ def test_weight_average_tracks_parameters_and_batch_norm_statistics_from_the_sta
     shift = (average.module.decoder.to_dct.weight - network.decoder.to_dct.weight + 1.0).mean().item()
     # update 201 moves the average by 1 - decay of the change, with the decay still warming up: 1 - 202/211
     assert shift == pytest.approx(9 / 211, rel=1e-3)
+
+
+def test_a_teacher_adds_its_weighted_loss_on_the_future_frames_only():
+    torch.manual_seed(0)
+    network = build_model("small").eval()  # no dropout: the same forward every time
+    batch, seen = windows(4), []
+    optimizer = make_optimizer(network, 0.0)
+    forecast = batch[:, 10:] + 3.0
+
+    def teacher(observed: torch.Tensor) -> torch.Tensor:
+        seen.append(observed.shape)
+        return forecast
+
+    plain = make_train_step(network, optimizer, Recipe())(batch)
+    taught = make_train_step(network, optimizer, Recipe(teacher_weight=0.5), teacher=teacher)(batch)
+    with torch.no_grad():
+        predicted = network.forward_sequence(batch[:, :10])
+    assert seen == [torch.Size([4, 10, 66])]
+    assert taught.item() == pytest.approx(plain.item() + 0.5 * mpjpe(predicted[:, 10:], forecast).item(), rel=1e-4)
+    with pytest.raises(ValueError, match="teacher"):
+        make_train_step(network, optimizer, Recipe(teacher_weight=0.5))
