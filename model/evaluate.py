@@ -54,6 +54,21 @@ def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, d
         "representation": network.config.representation}
 
 
+def ensemble_predictor(paths: list[Path], horizon: int | None = None,
+                       threads: int | None = None) -> tuple[Predictor, int]:
+    """The mean forecast of several models (.onnx or .pt) over their first `horizon` frames (default: the
+    shortest model's), and that horizon; a model forecasting fewer frames is an error."""
+    loaded = [load_predictor(Path(p), threads) for p in paths]
+    shortest = min(about["horizon"] for _, about in loaded)
+    horizon = horizon or shortest
+    if shortest < horizon:
+        raise ValueError(f"{paths} forecast {shortest} frames at the least, fewer than {horizon}")
+
+    def predict(observed: np.ndarray) -> np.ndarray:
+        return np.mean([one(observed)[:, :horizon] for one, _ in loaded], axis=0)
+    return predict, horizon
+
+
 def load_peer(path: Path, units: str = "m") -> tuple[Predictor, dict]:
     """Another project's ONNX model (e.g. siMLPe): input (batch, observed, J*3), output (batch, horizon, J*3).
 

@@ -21,7 +21,7 @@ from model.data.cache import cached_dataset, load_cached_split
 from model.evaluation import Scorer, evaluate, scorer
 from model.mgcn import MGCN
 from model.presets import PRESETS, make_config
-from model.evaluate import load_predictor
+from model.evaluate import ensemble_predictor
 from model.training import (PRECISION_CHOICES, Augmenter, Recipe, Teacher, WeightAverage, make_optimizer,
                             make_train_step, resolve_precision)
 from model.windows import training_windows
@@ -156,19 +156,15 @@ def _plain(value: object) -> object:
 
 
 def ensemble_teacher(paths: list[Path | str], horizon: int, device: torch.device, threads: int) -> Teacher:
-    """The mean forecast of trained models (ONNX or checkpoints) for distillation; each must forecast at least
-    `horizon` frames (a longer one is cut to its first frames)."""
-    predictors = []
-    for path in map(Path, paths):
-        predict, about = load_predictor(path, threads)
-        if about["horizon"] < horizon:
-            raise SystemExit(f"teacher {path} forecasts {about['horizon']} frames, fewer than {horizon}")
-        predictors.append(predict)
+    """The mean forecast of trained models (ONNX or checkpoints) over the student's horizon, for distillation."""
+    try:
+        predict, _ = ensemble_predictor([Path(p) for p in paths], horizon, threads)
+    except ValueError as error:
+        raise SystemExit(f"teacher: {error}") from None
 
     def teach(observed: torch.Tensor) -> torch.Tensor:
-        frames = observed.float().cpu().numpy()
-        mean = np.mean([predict(frames)[:, :horizon] for predict in predictors], axis=0)
-        return torch.from_numpy(mean.astype(np.float32)).to(device)
+        forecast = predict(observed.float().cpu().numpy())
+        return torch.from_numpy(forecast.astype(np.float32)).to(device)
     return teach
 
 

@@ -1,0 +1,64 @@
+"""Test-time variants of trained models on S11: mirror averaging and ensembles, scored like the README's table.
+
+    python bench/test_time.py service/models/h36m-small-t25.onnx checkpoints/h36m-small-t25/best.pt:mirror \
+        service/models/h36m-small-t10.onnx+checkpoints/h36m-small-t10/best.pt
+
+Each argument is one variant: models joined by '+' are an ensemble (their forecasts averaged), and a ':mirror'
+suffix averages the variant's forecast with its mirrored forecast of the mirrored poses (what `mgcn-export
+--mirror-average` builds into one graph). Models may be .onnx files or checkpoints. srnn8 and 256 windows,
+32-joint MPJPE in mm. A variant of k models costs k forward passes, twice that mirrored: its batch-1 time is
+about that multiple of one model's (`bench/predictor.py`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from model.data import default_data_root, get_dataset, load_sequences  # noqa: E402
+from model.evaluate import ensemble_predictor  # noqa: E402
+from model.evaluation import Predictor, evaluate  # noqa: E402
+from model.metrics import HORIZONS_MS  # noqa: E402
+from model.mirror import Mirror  # noqa: E402
+
+MIRRORED = ":mirror"
+
+
+def variant(text: str, mirror: Mirror) -> tuple[Predictor, int]:
+    """'a.onnx+b.pt[:mirror]' -> (predict, horizon): the members' mean forecast, mirror-averaged if asked."""
+    mean, horizon = ensemble_predictor([Path(p) for p in text.removesuffix(MIRRORED).split("+")])
+    if not text.endswith(MIRRORED):
+        return mean, horizon
+
+    def flip(x: np.ndarray) -> np.ndarray:
+        return mirror(torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))).numpy()
+    return (lambda observed: 0.5 * (mean(observed) + flip(mean(flip(observed))))), horizon
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("variants", nargs="+")
+    parser.add_argument("--protocols", nargs="+", default=["srnn8", "256"])
+    args = parser.parse_args()
+    spec = get_dataset("h36m")
+    sequences = load_sequences(spec, ["S11"], default_data_root())
+    mirror = Mirror(spec.skeleton)
+    print("| variant | protocol | " + " | ".join(f"{ms} ms" for ms in HORIZONS_MS) + " |\n|---|---|"
+          + "---|" * len(HORIZONS_MS))
+    for text in args.variants:
+        predict, horizon = variant(text, mirror)
+        results = evaluate(predict, spec, sequences, horizon, tuple(args.protocols))
+        for protocol in args.protocols:
+            average = results[protocol]["average"]["model"]["full"]
+            cells = [f"{average[ms]:.2f}" if ms in average else "–" for ms in HORIZONS_MS]
+            print(f"| {text} | {protocol} | " + " | ".join(cells) + " |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
