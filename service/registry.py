@@ -71,6 +71,7 @@ class ModelCard:
     offsets_mm: np.ndarray | None  # (full_tree_joints, 3) bone offsets: angle models' forward kinematics
     representation: str = "positions"  # "positions" (mm) or "expmap" (joint angles, rad)
     angles: CardAngles | None = None  # an expmap model's nodes
+    mirror_average: bool = False  # two passes a window (test-time mirroring): never a horizon's default
 
     @property
     def joints(self) -> int:
@@ -105,6 +106,7 @@ class ModelCard:
                             if "offsets_mm" in skeleton else None),
                 representation=str(card.get("representation", "positions")),
                 angles=CardAngles.from_card(card["angles"]) if card.get("angles") else None,
+                mirror_average=bool(card.get("mirror_average", False)),
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None
@@ -173,9 +175,10 @@ class ModelRegistry:
     def __init__(self, models: list[LoadedModel]) -> None:
         self.models = {m.card.name: m for m in models}
         self._defaults: dict[int, LoadedModel] = {}
-        # the default for a horizon: a Human3.6M position model (angle models are asked for by name)
-        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.skeleton != "h36m",
-                                                   m.card.name)):
+        # the default for a horizon: a one-pass Human3.6M position model, what the stream capacity is sized for
+        # (angle models and mirror-averaged ones, at twice the cost a window, are asked for by name)
+        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.mirror_average,
+                                                   m.card.skeleton != "h36m", m.card.name)):
             self._defaults.setdefault(model.card.horizon, model)
 
     @classmethod

@@ -11,13 +11,15 @@ from service.api.errors import ErrorCode, ServiceError
 from service.engine import Engine
 
 
-def current_engine(connection: HTTPConnection) -> Engine | None:
-    """The engine once every model is loaded and warmed up; None before start-up ends and after shutdown."""
+async def current_engine(connection: HTTPConnection) -> Engine | None:
+    """The engine once every model is loaded and warmed up; None before start-up ends and after shutdown.
+
+    `async` on purpose: FastAPI runs a plain `def` dependency in its thread pool, two thread hops a request."""
     return getattr(connection.app.state, "engine", None)
 
 
-def ready_engine(connection: HTTPConnection) -> Engine:
-    engine = current_engine(connection)
+async def ready_engine(connection: HTTPConnection) -> Engine:
+    engine = await current_engine(connection)
     if engine is None:
         raise ServiceError(ErrorCode.not_ready, "models are not loaded yet")
     return engine

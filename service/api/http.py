@@ -11,6 +11,7 @@ from service import logs
 from service.api.deps import EngineDep
 from service.api.errors import ErrorCode, ServiceError
 from service.api.responses import json_response
+from service.api.routing import OrjsonRoute
 from service.api.schemas import (
     ErrorBody, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
     SessionCreate, SessionCreated, SessionInfo, SessionPoses,
@@ -30,7 +31,7 @@ _ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in
     (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
     (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
     (500, "inference failed"), (503, "not ready"))}
-api = APIRouter(prefix="/v1", responses=_ERRORS)  # the API key, where set, is checked by ApiKeyMiddleware
+api = APIRouter(prefix="/v1", responses=_ERRORS, route_class=OrjsonRoute)  # the API key, where set, is checked by ApiKeyMiddleware
 
 
 @api.get("/models", response_model=ModelList)
@@ -45,6 +46,7 @@ def list_models(engine: EngineDep) -> Response:
             "input_frames": card.input_frames,
             "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
             "fps": card.fps, "units": card.units, "representation": card.representation,
+            "mirror_average": card.mirror_average,
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],

@@ -121,6 +121,8 @@ class ModelInfo(BaseModel):
     fps: int
     units: str
     representation: str = Field(..., description="'positions' (mm) or 'expmap' (joint angles, rad)")
+    mirror_average: bool = Field(False, description="the forecast averaged with the mirrored forecast of the mirrored "
+                                                    "poses: more accurate, two passes a window, never a default")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")
