@@ -154,6 +154,12 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
     return row
 
 
+def position_models(models_dir: Path, pattern: str = "*.onnx") -> list[tuple[Path, dict]]:
+    """The shipped position models (angle models answer radians) with their cards."""
+    found = [(path, json.loads(path.with_suffix(".json").read_text())) for path in sorted(models_dir.glob(pattern))]
+    return [(path, card) for path, card in found if card.get("representation", "positions") == "positions"]
+
+
 def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> list[dict]:
     """Dynamic INT8 of each shipped position model: latency and the validation MPJPE change (data permitting)."""
     from onnxruntime.quantization import QuantType, quantize_dynamic
@@ -162,10 +168,7 @@ def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> li
     from model.evaluation import evaluate
 
     rows = []
-    for path in sorted(models_dir.glob("*.onnx")):
-        card = json.loads(path.with_suffix(".json").read_text())
-        if card.get("representation", "positions") != "positions":  # scored in mm here; angle models in rad
-            continue
+    for path, card in position_models(models_dir):  # scored in mm here
         quantised = folder / f"{path.stem}.int8.onnx"
         quantize_dynamic(str(path), str(quantised), weight_type=QuantType.QInt8)
         row = {"model": card["name"]}
@@ -196,10 +199,7 @@ def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> 
     """Batch-1 latency of each shipped Human3.6M model against the peer's graph for the same horizon,
     timed in alternating blocks in this run: the cost budget is at most 2x the peer's p50."""
     rows = []
-    for path in sorted(models_dir.glob("h36m-*.onnx")):
-        card = json.loads(path.with_suffix(".json").read_text())
-        if card.get("representation", "positions") != "positions":  # the peer forecasts positions
-            continue
+    for path, card in position_models(models_dir, "h36m-*.onnx"):  # the peer forecasts positions
         peer_path = peer_dir / PEER_GRAPHS[card["horizon"]]
         ours, theirs = session(path, threads), session(peer_path, threads)
         peer_input = theirs.get_inputs()[0]

@@ -14,6 +14,7 @@ from model.data import default_data_root, get_dataset, load_sequences, load_spli
 from model.evaluation import Predictor, evaluate, zero_velocity
 from model.skeleton import Skeleton
 from model.windows import INPUT_FRAMES, PROTOCOLS
+from service.registry import session_options
 
 
 def metric_labels(skeleton: Skeleton) -> dict[str, str]:
@@ -30,9 +31,7 @@ def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, d
     if path.suffix == ".onnx":
         import onnxruntime
 
-        options = onnxruntime.SessionOptions()
-        if threads is not None:
-            options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+        options = onnxruntime.SessionOptions() if threads is None else session_options(threads, allow_spinning=False)
         session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
         meta = session.get_modelmeta().custom_metadata_map
         card = json.loads(meta["card"])
@@ -58,7 +57,7 @@ def ensemble_predictor(paths: list[Path], horizon: int | None = None,
                        threads: int | None = None) -> tuple[Predictor, int]:
     """The mean forecast of several models (.onnx or .pt) over their first `horizon` frames (default: the
     shortest model's), and that horizon; a model forecasting fewer frames is an error."""
-    loaded = [load_predictor(Path(p), threads) for p in paths]
+    loaded = [load_predictor(p, threads) for p in paths]
     shortest = min(about["horizon"] for _, about in loaded)
     horizon = horizon or shortest
     if shortest < horizon:

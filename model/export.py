@@ -31,8 +31,8 @@ OPSET = 17
 # onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
 # reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
 PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
-MAX_ROTATION_RAD = 2 * np.pi
-Network = MGCN | MirrorAveraged  # what is exported: a network, or its test-time mirror average  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
+MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
+Network = MGCN | MirrorAveraged  # what is exported: a network, or its test-time mirror average
 
 
 class FoldedNorm(nn.Module):

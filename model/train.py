@@ -177,23 +177,23 @@ def train(args: argparse.Namespace) -> Path:
 
     if args.resume and last_path.exists():
         config, state = read_checkpoint(last_path)
-        preset = state.get("preset", args.preset)
+        preset, initial = state.get("preset", args.preset), None
         restore_recipe(args, state["args"])
         print(f"resuming {last_path} after epoch {state['epoch']}")
-    elif args.init is not None:
-        config, initial = read_checkpoint(args.init)
-        state, preset = None, initial.get("preset", args.preset)
-        args.epochs = args.epochs or DEFAULT_EPOCHS
-        if args.override or config.horizon != args.horizon or initial["dataset"] != spec.name:
-            raise SystemExit(f"--init {args.init} fixes the network ({initial['dataset']}, horizon {config.horizon}); "
-                             "give its --dataset and --horizon and no --override")
-        log_path.unlink(missing_ok=True)
     else:
-        state, preset = None, args.preset
+        state, initial = None, None
         args.epochs = args.epochs or DEFAULT_EPOCHS
-        overrides = dict(_parse_override(o) for o in args.override)
-        config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon,
-                             representation=args.representation, **overrides)
+        if args.init is not None:  # fine-tuning: the checkpoint's network and weights, a fresh optimiser
+            config, initial = read_checkpoint(args.init)
+            preset = initial.get("preset", args.preset)
+            if args.override or config.horizon != args.horizon or initial["dataset"] != spec.name:
+                raise SystemExit(f"--init {args.init} fixes the network ({initial['dataset']}, horizon "
+                                 f"{config.horizon}); give its --dataset and --horizon and no --override")
+        else:
+            preset = args.preset
+            overrides = dict(_parse_override(o) for o in args.override)
+            config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon,
+                                 representation=args.representation, **overrides)
         log_path.unlink(missing_ok=True)
 
     representation = config.representation
@@ -219,7 +219,7 @@ def train(args: argparse.Namespace) -> Path:
     steps = torch.arange(length, device=device)
 
     model = MGCN(config).to(device)
-    if args.init is not None and state is None:
+    if initial is not None:
         model.load_state_dict(initial["model"])
     teacher = ensemble_teacher(args.teacher, config.horizon, device, args.threads) if args.teacher else None
     recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,

@@ -31,7 +31,8 @@ _ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in
     (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
     (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
     (500, "inference failed"), (503, "not ready"))}
-api = APIRouter(prefix="/v1", responses=_ERRORS, route_class=OrjsonRoute)  # the API key, where set, is checked by ApiKeyMiddleware
+# the API key, where set, is checked by ApiKeyMiddleware
+api = APIRouter(prefix="/v1", responses=_ERRORS, route_class=OrjsonRoute)
 
 
 @api.get("/models", response_model=ModelList)
