@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from model.dct import dct_matrix, padding_indices
+from model.fast_cpu import Dropout, tanh
 from model.presets import MGCNConfig
 from model.skeleton import Skeleton, get_angle_nodes, get_skeleton
 
@@ -68,10 +69,10 @@ class GraphConvLayer(nn.Module):
         super().__init__()
         self.conv = GraphConv(nodes, in_features, out_features)
         self.norm = NodeFeatureBatchNorm(nodes * out_features)
-        self.dropout = nn.Dropout(dropout)
+        self.dropout = Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.dropout(torch.tanh(self.norm(self.conv(x))))
+        return self.dropout(tanh(self.norm(self.conv(x))))
 
 
 class ResidualGraphBlock(nn.Module):
@@ -113,7 +114,7 @@ class ComponentMLP(nn.Module):
         self.b_out = nn.Parameter(torch.zeros(target_nodes, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, source_nodes, features)
-        hidden = torch.tanh((self.w_in * self.mask_in) @ x + self.b_in)
+        hidden = tanh((self.w_in * self.mask_in) @ x + self.b_in)
         return (self.w_out * self.mask_out) @ hidden + self.b_out
 
 

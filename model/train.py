@@ -172,15 +172,15 @@ def train(args: argparse.Namespace) -> Path:
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    spec = get_dataset(args.dataset)
     last_path, best_path, log_path = args.out / "last.pt", args.out / "best.pt", args.out / "log.jsonl"
-
-    if args.resume and last_path.exists():
+    resuming = args.resume and last_path.exists()
+    if resuming:  # before anything reads the recipe: the dataset, too, is the run's own
         config, state = read_checkpoint(last_path)
         preset, initial = state.get("preset", args.preset), None
         restore_recipe(args, state["args"])
         print(f"resuming {last_path} after epoch {state['epoch']}")
-    else:
+    spec = get_dataset(args.dataset)
+    if not resuming:
         state, initial = None, None
         args.epochs = args.epochs or DEFAULT_EPOCHS
         if args.init is not None:  # fine-tuning: the checkpoint's network and weights, a fresh optimiser

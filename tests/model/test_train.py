@@ -50,6 +50,16 @@ def test_resume_lr_rescales_the_rest_of_the_schedule_across_later_resumes(synthe
     assert [r["lr"] for r in log] == pytest.approx([5e-4, 1e-4 * 0.96, 1e-4 * 0.96])
 
 
+def test_a_resumed_run_reads_its_own_dataset_not_the_command_line(synthetic_root, tmp_path, capsys):
+    out = tmp_path / "run"
+    common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
+              "--data-root", str(synthetic_root), "--out", str(out)]
+    mgcn_train(common + ["--dataset", "h36m", "--epochs", "1"])
+    mgcn_train(common + ["--dataset", "cmu", "--epochs", "2", "--resume"])  # the root holds no CMU data
+    assert "resuming with the run's dataset='h36m' (not 'cmu')" in capsys.readouterr().out
+    assert len((out / "log.jsonl").read_text().splitlines()) == 2
+
+
 def test_an_angle_model_trains_on_exp_maps_and_is_scored_by_mae_and_fk(synthetic_root, tmp_path, capsys):
     out = tmp_path / "angles"
     mgcn_train(["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--representation", "expmap",

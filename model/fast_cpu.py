@@ -1,0 +1,74 @@
+"""numpy in place of two torch CPU kernels that are slow on the machines measured here: tanh and dropout masks.
+
+On this project's CPUs torch's float32 tanh took about 10x numpy's, and its Bernoulli sampling (one
+Mersenne-Twister draw per element, one thread) about 5x these masks; together they were over a third of a
+`small` training step (docs/training.md). Both fall back to torch where numpy cannot stand in: other
+devices and dtypes, and graph capture (ONNX export, torch.compile), which must see torch's own ops.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional
+
+WORD_VALUES = 1 << 16  # a dropout mask element is one uniform 16-bit word
+SEED_BOUND = 1 << 62
+
+
+def _numpy_can_run(x: torch.Tensor) -> bool:
+    capturing = torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling() or torch.jit.is_tracing()
+    return x.device.type == "cpu" and x.dtype == torch.float32 and not capturing
+
+
+class _NumpyTanh(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.from_numpy(np.tanh(x.detach().contiguous().numpy()))
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def tanh(x: torch.Tensor) -> torch.Tensor:
+    """torch.tanh, computed by numpy on CPU float32 tensors (same values to a few ulp, same gradient)."""
+    return _NumpyTanh.apply(x) if _numpy_can_run(x) else torch.tanh(x)
+
+
+class Dropout(nn.Module):
+    """Inverted dropout: zeroes each element with probability `p` (rounded to a multiple of 1/65536) and
+    scales the rest by 1 / (1 - p) in training mode; the identity in eval mode, so an exported graph has no
+    trace of it. Each CPU mask's seed is drawn from torch's generator, so the torch RNG state that a
+    checkpoint holds still fixes the masks of a resumed run."""
+
+    def __init__(self, p: float) -> None:
+        super().__init__()
+        if not 0.0 <= p < 1.0:
+            raise ValueError(f"dropout probability must be in [0, 1), got {p}")
+        self.dropped_words = round(p * WORD_VALUES)
+        self.p = self.dropped_words / WORD_VALUES
+        self.threshold = np.int16(self.dropped_words - WORD_VALUES // 2)  # words below it are dropped
+
+    def extra_repr(self) -> str:
+        return f"p={self.p:.6f}"
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training or self.dropped_words == 0:
+            return x
+        if not _numpy_can_run(x):
+            return functional.dropout(x, self.p, training=True)
+        return x * self.mask(x.shape)
+
+    def mask(self, shape: torch.Size) -> torch.Tensor:
+        """0 or 1 / (1 - p) per element, float32, from a seed that torch's generator draws."""
+        count = int(np.prod(shape))
+        seed = int(torch.randint(SEED_BOUND, (1,)))
+        words = np.random.PCG64(seed).random_raw((count + 3) // 4).view(np.int16)[:count]
+        kept = (words >= self.threshold).astype(np.float32)
+        kept *= np.float32(1.0 / (1.0 - self.p))
+        return torch.from_numpy(kept).view(shape)

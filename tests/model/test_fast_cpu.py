@@ -1,0 +1,59 @@
+"""numpy stand-ins for torch CPU kernels: tanh (values and gradient) and dropout (rate, scale, gradient, eval
+identity, masks seeded by torch)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from model.fast_cpu import Dropout, tanh
+
+
+def test_tanh_matches_torch_in_value_and_gradient():
+    x = (torch.randn(256, 66, 16) * 3).requires_grad_()
+    y = tanh(x)
+    assert torch.allclose(y, torch.tanh(x.detach()), atol=3e-7, rtol=0)
+    grad = torch.randn_like(y)
+    y.backward(grad)
+    assert torch.allclose(x.grad, grad * (1 - torch.tanh(x.detach()) ** 2), atol=1e-6, rtol=0)
+
+
+def test_tanh_leaves_other_dtypes_to_torch():
+    x = torch.randn(8, 4, dtype=torch.float64)
+    assert torch.equal(tanh(x), torch.tanh(x))
+
+
+def test_drops_at_its_rate_and_scales_what_it_keeps():
+    dropout = Dropout(0.1).train()
+    x = torch.rand(200, 66, 64) + 0.5  # no zeros of its own
+    y = dropout(x)
+    dropped = (y == 0).double().mean().item()
+    assert dropout.p == pytest.approx(0.1, abs=1 / 65536)
+    assert abs(dropped - dropout.p) < 5 * (0.1 * 0.9 / x.numel()) ** 0.5  # five standard errors
+    kept = y != 0
+    assert torch.allclose(y[kept], x[kept] / (1 - dropout.p))
+
+
+def test_the_mask_follows_torchs_seed_and_differs_between_calls():
+    dropout = Dropout(0.3).train()
+    x = torch.ones(64, 30, 16)
+    torch.manual_seed(7)
+    first, second = dropout(x), dropout(x)
+    torch.manual_seed(7)
+    assert torch.equal(dropout(x), first) and not torch.equal(first, second)
+
+
+def test_the_gradient_is_the_mask():
+    dropout = Dropout(0.5).train()
+    x = torch.ones(8, 15, 16, requires_grad=True)
+    y = dropout(x)
+    y.sum().backward()
+    assert torch.equal(x.grad, y.detach())  # d(x * mask)/dx = mask, and y = mask for x = 1
+
+
+def test_eval_mode_and_zero_rate_are_the_identity():
+    x = torch.randn(4, 66, 8)
+    assert Dropout(0.3).eval()(x) is x
+    assert Dropout(0.0).train()(x) is x
+    with pytest.raises(ValueError, match="dropout probability"):
+        Dropout(1.0)
