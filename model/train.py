@@ -61,6 +61,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="decay of an exponential moving average of the weights (0: off); "
                              "validation and checkpoints then use the average")
     parser.add_argument("--stride", type=int, default=1, help="frames between training windows")
+    parser.add_argument("--phases", type=int, choices=[1, 2], default=1,
+                        help="2: train on both 25 fps samplings of each 50 fps recording (twice the windows)")
     parser.add_argument("--actions", nargs="*", default=None, help="train on these actions only")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this budget")
@@ -109,8 +111,8 @@ def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
 
 # What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with.
 RESUMED_ARGUMENTS = ("dataset", "horizon", "batch_size", "lr", "schedule", "lr_decay", "decay_every", "clip",
-                     "velocity_weight", "reverse", "mirror", "ema", "stride", "actions", "seed", "teacher",
-                     "teacher_weight")
+                     "velocity_weight", "reverse", "mirror", "ema", "stride", "phases", "actions", "seed",
+                     "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
@@ -204,11 +206,13 @@ def train(args: argparse.Namespace) -> Path:
             raise SystemExit("the data cache holds positions; train an angle model from the raw data")
         if cached_dataset(args.data_cache) != spec.name:
             raise SystemExit(f"{args.data_cache} caches {cached_dataset(args.data_cache)}, not {spec.name}")
+        if args.phases != 1:
+            raise SystemExit("the data cache holds one 25 fps sampling; give --phases 1, or train from the raw data")
         train_sequences = load_cached_split(args.data_cache, "train", args.actions)
         val_sequences = load_cached_split(args.data_cache, "val")
     else:
         root = args.data_root or default_data_root()
-        train_sequences = load_split(spec, "train", root, args.actions, representation)
+        train_sequences = load_split(spec, "train", root, args.actions, representation, args.phases)
         val_sequences = load_split(spec, "val", root, representation=representation)
     args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
     frames, offsets = _stack_nodes(train_sequences, scorer(spec, representation))

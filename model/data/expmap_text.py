@@ -42,16 +42,10 @@ def rows_to_angles(rows: np.ndarray, frame_step: int = 2) -> np.ndarray:
     return rows.reshape(len(rows), -1, 3)
 
 
-def load_angles(path: Path, skeleton: Skeleton) -> np.ndarray:
-    """One exp-map file -> (frames, 1 + joints, 3) float64 exp-map triplets at 25 fps, global motion removed."""
-    return rows_to_angles(read_rows(path, skeleton.values_per_frame))
-
-
-def load_world_positions(path: Path, skeleton: Skeleton) -> np.ndarray:
-    """One exp-map file -> (frames, joints, 3) positions in mm at 25 fps with the global motion kept, as a
-    client sending `"frame": "world"` poses would see them."""
-    rows = read_rows(path, skeleton.values_per_frame)[::2]
-    return forward_kinematics(rows, skeleton).astype(np.float32)
+def rows_to_world_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = 2) -> np.ndarray:
+    """50 -> 25 fps, FK to mm with the global motion kept, as a client sending `"frame": "world"` poses would
+    see them."""
+    return forward_kinematics(rows[::frame_step], skeleton).astype(np.float32)
 
 
 def load_positions(path: Path, skeleton: Skeleton) -> np.ndarray:

@@ -10,7 +10,7 @@ from typing import Literal
 
 import numpy as np
 
-from model.data.expmap_text import load_angles, load_positions, load_world_positions
+from model.data.expmap_text import read_rows, rows_to_angles, rows_to_positions, rows_to_world_positions
 from model.skeleton import CMU, H36M, Skeleton
 
 log = logging.getLogger(__name__)
@@ -64,7 +64,10 @@ DATASETS: dict[str, DatasetSpec] = {
 
 
 Representation = Literal["positions", "expmap", "world"]  # world: positions with the global motion kept
-LOADERS = {"positions": load_positions, "expmap": load_angles, "world": load_world_positions}
+# 50 fps exp-map rows -> one 25 fps sampling of them, per representation
+CONVERTERS = {"positions": rows_to_positions, "expmap": lambda rows, skeleton: rows_to_angles(rows),
+              "world": rows_to_world_positions}
+FRAME_STEP = 2  # 50 -> 25 fps: a recording holds two interleaved 25 fps samplings (phases)
 
 
 @dataclass(frozen=True)
@@ -76,6 +79,7 @@ class Sequence:
     action: str
     subaction: int
     frames: np.ndarray
+    phase: int = 0  # which 50 fps frame the 25 fps sampling starts at; 0 is the literature's (and the tests')
 
 
 def get_dataset(name: str) -> DatasetSpec:
@@ -114,12 +118,17 @@ def load_sequences(
     root: Path | None = None,
     actions: tuple[str, ...] | list[str] | None = None,
     representation: Representation = "positions",
+    phases: int = 1,
 ) -> list[Sequence]:
     """Every file of the given folders (subjects, or train/test) and actions; absent ones warned and skipped.
 
-    A folder given as an existing path is used as it is, so any subject folder can be evaluated.
+    A folder given as an existing path is used as it is, so any subject folder can be evaluated. `phases`
+    2 adds each file's other 25 fps sampling (its odd 50 fps frames) as a sequence of its own: twice the
+    distinct training windows from the same recordings. Evaluation uses phase 0 only, as the literature does.
     """
-    load = LOADERS[representation]
+    if phases not in range(1, FRAME_STEP + 1):
+        raise ValueError(f"phases must be 1 to {FRAME_STEP}, got {phases}")
+    convert = CONVERTERS[representation]
     root = Path(root) if root is not None else default_data_root()
     sequences = []
     for folder_name in folders:
@@ -132,17 +141,19 @@ def load_sequences(
         for action in actions or spec.actions:
             action_folder = folder / action if spec.name == "cmu" else folder
             for subaction, path in _subaction_files(action_folder, action, spec.subactions).items():
-                sequences.append(Sequence(folder.name, action, subaction, load(path, spec.skeleton)))
+                rows = read_rows(path, spec.skeleton.values_per_frame)
+                sequences += [Sequence(folder.name, action, subaction, convert(rows[phase:], spec.skeleton), phase)
+                              for phase in range(phases)]
     return sequences
 
 
 def load_split(spec: DatasetSpec, split: str, root: Path | None = None,
                actions: tuple[str, ...] | list[str] | None = None,
-               representation: Representation = "positions") -> list[Sequence]:
+               representation: Representation = "positions", phases: int = 1) -> list[Sequence]:
     """A standard split ("train", "val", "test") of a dataset, with held-out files applied."""
     if split not in spec.splits:
         raise ValueError(f"unknown split {split!r}; known: {sorted(spec.splits)}")
-    sequences = load_sequences(spec, spec.splits[split], root, actions, representation)
+    sequences = load_sequences(spec, spec.splits[split], root, actions, representation, phases)
     held_split = spec.holdout_from.get(split)
     if held_split is None and split not in spec.holdout_from.values():
         return sequences

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from model.data import get_dataset, load_sequences, load_split
-from model.data.expmap_text import MalformedFileError, read_rows
+from model.data.expmap_text import MalformedFileError, read_rows, rows_to_positions
 
 
 def write_motion(path, frames: int, values: int, seed: int = 0, gz: bool = True) -> None:
@@ -38,6 +38,20 @@ def test_any_folder_path_can_be_evaluated(tmp_path):
     write_motion(tmp_path / "walking_1.txt.gz", 10, 99)
     sequences = load_sequences(get_dataset("h36m"), [str(tmp_path)], actions=["walking"])
     assert len(sequences) == 1 and sequences[0].folder == tmp_path.name
+
+
+def test_two_phases_are_the_even_and_the_odd_frames_of_each_recording(tmp_path):
+    write_motion(tmp_path / "walking_1.txt.gz", 41, 99)
+    spec = get_dataset("h36m")
+    even, odd = load_sequences(spec, [str(tmp_path)], actions=["walking"], phases=2)
+    (alone,) = load_sequences(spec, [str(tmp_path)], actions=["walking"])
+    rows = read_rows(tmp_path / "walking_1.txt.gz", 99)
+    assert (even.phase, odd.phase, alone.phase) == (0, 1, 0) and even.subaction == odd.subaction == 1
+    np.testing.assert_array_equal(even.frames, alone.frames)
+    np.testing.assert_allclose(odd.frames, rows_to_positions(rows[1:], spec.skeleton), atol=1e-4)
+    assert len(even.frames) == 21 and len(odd.frames) == 20
+    with pytest.raises(ValueError, match="phases must be"):
+        load_sequences(spec, [str(tmp_path)], actions=["walking"], phases=3)
 
 
 def test_a_malformed_line_names_file_and_line(tmp_path):

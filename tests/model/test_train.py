@@ -60,6 +60,20 @@ def test_a_resumed_run_reads_its_own_dataset_not_the_command_line(synthetic_root
     assert len((out / "log.jsonl").read_text().splitlines()) == 2
 
 
+def test_two_phases_double_the_training_windows_and_a_resume_keeps_them(synthetic_root, tmp_path, capsys):
+    out = tmp_path / "run"
+    common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
+              "--data-root", str(synthetic_root), "--out", str(out)]
+    mgcn_train(common + ["--epochs", "1"])
+    one = capsys.readouterr().out
+    mgcn_train(common + ["--epochs", "1", "--phases", "2"])
+    two = capsys.readouterr().out
+    windows = [int(text.split(" training windows")[0].split()[-1]) for text in (one, two)]
+    assert windows[1] >= 2 * windows[0] - 10  # the odd phase of each file has up to one frame fewer
+    mgcn_train(common + ["--epochs", "2", "--resume"])
+    assert f"{windows[1]} training windows" in capsys.readouterr().out
+
+
 def test_an_angle_model_trains_on_exp_maps_and_is_scored_by_mae_and_fk(synthetic_root, tmp_path, capsys):
     out = tmp_path / "angles"
     mgcn_train(["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--representation", "expmap",
