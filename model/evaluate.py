@@ -55,16 +55,24 @@ def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, d
 
 def ensemble_predictor(paths: list[Path], horizon: int | None = None,
                        threads: int | None = None) -> tuple[Predictor, int]:
-    """The mean forecast of several models (.onnx or .pt) over their first `horizon` frames (default: the
-    shortest model's), and that horizon; a model forecasting fewer frames is an error."""
+    """The mean forecast of several models (.onnx or .pt) over `horizon` frames (default: the longest
+    model's), and that horizon. Each future frame is the mean of the models that forecast it, so a 10-frame
+    model joins a 25-frame one over the first 10 frames only (where it is the better of the two); a horizon
+    that no model reaches is an error."""
     loaded = [load_predictor(p, threads) for p in paths]
-    shortest = min(about["horizon"] for _, about in loaded)
-    horizon = horizon or shortest
-    if shortest < horizon:
-        raise ValueError(f"{paths} forecast {shortest} frames at the least, fewer than {horizon}")
+    longest = max(about["horizon"] for _, about in loaded)
+    horizon = horizon or longest
+    if longest < horizon:
+        raise ValueError(f"{paths} forecast {longest} frames at the most, fewer than {horizon}")
 
     def predict(observed: np.ndarray) -> np.ndarray:
-        return np.mean([one(observed)[:, :horizon] for one, _ in loaded], axis=0)
+        forecasts = [one(observed)[:, :horizon] for one, _ in loaded]
+        total = np.zeros_like(max(forecasts, key=lambda f: f.shape[1]))
+        covering = np.zeros(horizon)
+        for forecast in forecasts:
+            total[:, :forecast.shape[1]] += forecast
+            covering[:forecast.shape[1]] += 1
+        return total / covering[None, :, None]
     return predict, horizon
 
 
