@@ -4,8 +4,7 @@ and a binary websocket stream's round trip, against a real mgcn-serve on loopbac
     python bench/single_stream.py --requests 2000 --json bench/results/single_stream.json
 
 The server's overhead is its reported latency minus the bare onnxruntime call at batch 1 (the same model,
-session options and thread count as the service). Both clients keep one stream's pace: a request or pose
-10 ms after the last answer.
+session options and thread count as the service).
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from service.registry import ModelRegistry  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
 POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
-PACE_PER_S = 100  # requests and poses a second: the service allows 200 stream messages (MGCN_WS_MAX_MESSAGES_PER_S)
+PACE_PER_S = 100  # poses a second on the stream: the service allows 200 (MGCN_WS_MAX_MESSAGES_PER_S)
 
 
 def median_ms(call, repeats: int) -> float:
@@ -51,13 +50,11 @@ def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[flo
 
 
 def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
-    """(round trip p50, server-reported latency p50) of POST /v1/predict, keep-alive, each request sent 10 ms
-    after the last answer (a stream's pace, as on the websocket; not back to back)."""
+    """(round trip p50, server-reported latency p50) of POST /v1/predict, keep-alive."""
     body = {"poses": window.reshape(10, -1, 3).tolist(), "model": model_name, "horizon": 10}
     round_trips, reported = [], []
     with httpx.Client(base_url=base, timeout=10) as client:
         for _ in range(repeats):
-            time.sleep(1 / PACE_PER_S)
             started = time.perf_counter()
             answer = client.post("/v1/predict", json=body).json()
             round_trips.append((time.perf_counter() - started) * 1000)

@@ -31,21 +31,12 @@ class MicroBatcher:
     One collector task per model; inference runs in `lanes` worker threads, so the event loop
     keeps serving and, with more than one lane, a batch need not wait for the previous one to finish.
     A full queue raises Overloaded at once (load shedding) instead of queueing forever.
-
-    A lone window that arrives at least `inline_after_s` after the one before runs on the event loop
-    itself, sparing the round trip through a lane thread (a good part of a lone client's server overhead),
-    when the model's batch-1 call takes at most half that gap. A lone client gets it on every window; under
-    load such gaps are rare, and with the model call at most half the gap, inline inference can take at most
-    about a fifth of the loop's time (1 / 2e, for random arrivals), a bounded call at a time; 0 turns it off.
     """
 
-    def __init__(self, model: LoadedModel, max_batch: int, max_queue: int, lanes: int = 1,
-                 inline_after_s: float = 0.0) -> None:
+    def __init__(self, model: LoadedModel, max_batch: int, max_queue: int, lanes: int = 1) -> None:
         self.model = model
         self.max_batch = max_batch
         self.max_queue = max_queue
-        self.inline_after_s = inline_after_s if model.batch1_s <= inline_after_s / 2 else 0.0
-        self._last_arrival = -float("inf")
         self._queue: asyncio.Queue[_Pending] = asyncio.Queue()
         self._executor = ThreadPoolExecutor(max_workers=lanes, thread_name_prefix=f"ort-{model.card.name}")
         self._free_lanes = asyncio.Semaphore(lanes)
@@ -74,12 +65,11 @@ class MicroBatcher:
             raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued; retry shortly")
         loop = asyncio.get_running_loop()
         now = time.perf_counter()
-        quiet, self._last_arrival = now - self._last_arrival, now
         pending = [_Pending(window, loop.create_future(), now) for window in windows]
         if len(pending) == 1 and self._queue.empty() and not self._free_lanes.locked():
             await self._free_lanes.acquire()  # free: taken at once, no hop through the collector task
             try:
-                await self._infer(loop, pending, inline=0 < self.inline_after_s <= quiet)
+                await self._infer(loop, pending)
             finally:
                 self._free_lanes.release()
             return (await pending[0].future)[None]
@@ -106,7 +96,7 @@ class MicroBatcher:
             for _ in batch:
                 self._queue.task_done()
 
-    async def _infer(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending], inline: bool = False) -> None:
+    async def _infer(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending]) -> None:
         name = self.model.card.name
         started = time.perf_counter()
         queue_seconds = METRICS.queue_seconds.labels(model=name)  # one label lookup a batch, not a window
@@ -114,10 +104,7 @@ class MicroBatcher:
             queue_seconds.observe(started - pending.queued_at)
         try:
             windows = np.stack([p.window for p in batch])
-            if inline:
-                future = self.model.predict(windows)
-            else:
-                future = await loop.run_in_executor(self._executor, self.model.predict, windows)
+            future = await loop.run_in_executor(self._executor, self.model.predict, windows)
         except Exception as error:  # an inference failure answers every caller of this batch, never the loop
             log.warning("inference failed", extra={"model": name, "error": f"{type(error).__name__}: {error}"})
             for pending in batch:

@@ -40,8 +40,7 @@ class Engine:
         self.settings = settings
         self.registry = registry
         self.batchers = {
-            name: MicroBatcher(model, settings.max_batch, settings.max_queue, settings.inference_lanes,
-                               settings.inline_after_ms / 1000)
+            name: MicroBatcher(model, settings.max_batch, settings.max_queue, settings.inference_lanes)
             for name, model in registry.models.items()
         }
         # websocket streams keep their window here, in the process holding the connection; HTTP sessions

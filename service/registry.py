@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +19,6 @@ log = logging.getLogger(__name__)
 CARD_FORMAT = "mgcn-onnx/1"
 REPRESENTATION_UNITS = {"positions": "mm", "expmap": "rad"}
 WINDOW_POSES = 10  # the API's window (schemas.Window); a model observing another count cannot be served
-WARM_UP_TIMINGS = 7
 
 
 class ModelLoadError(RuntimeError):
@@ -162,22 +160,13 @@ class LoadedModel:
         return self.session.run(None, {"poses": windows})[0]
 
     def warm_up(self) -> None:
-        """Runs every batch size class once so the first real request pays no allocation cost, then times
-        batch 1 (`batch1_s`, the median of a few calls), which decides whether a lone window may run on
-        the event loop (service.batcher)."""
+        """Runs every batch size class once so the first real request pays no allocation cost."""
         nodes = self.card.nodes
         for batch in (1, 8, 32):
             future = self.predict(np.zeros((batch, self.card.input_frames, nodes), np.float32))
             if future.shape != (batch, self.card.horizon, nodes) or not np.isfinite(future).all():
                 raise ModelLoadError(f"{self.path}: warm-up gave output of shape {future.shape}, "
                                      f"expected (batch, {self.card.horizon}, {nodes}) and finite")
-        window = np.zeros((1, self.card.input_frames, nodes), np.float32)
-        times = []
-        for _ in range(WARM_UP_TIMINGS):
-            started = time.perf_counter()
-            self.predict(window)
-            times.append(time.perf_counter() - started)
-        self.batch1_s = float(np.median(times))
 
 
 class ModelRegistry:

@@ -32,9 +32,6 @@ class Settings(BaseSettings):
     inference_lanes: int = Field(0, ge=0, description="batches of one model in flight at once per worker; 0: the "
                                                       "usable cores (cpuset included) / (workers x threads), at least "
                                                       "1, so the workers do not oversubscribe the cores")
-    inline_after_ms: float = Field(2.0, ge=0, description="a lone window arriving this long after the one before "
-                                                          "runs on the event loop (no thread hop) if its model's "
-                                                          "batch-1 call takes at most half that; 0: never")
     max_batch: int = Field(32, ge=1, le=1024, description="most windows in one onnxruntime call")
     max_queue: int = Field(256, ge=1, description="queued windows per model beyond which requests are shed")
     session_store: str = Field("memory", description="where HTTP sessions live: 'memory' (this process) or "

@@ -1,5 +1,5 @@
-"""The micro-batcher: callers get their own answers, lanes overlap batches, a lone window after quiet runs on
-the event loop, stop drains the queue, and the default lane count follows the usable cores."""
+"""The micro-batcher: callers get their own answers, lanes overlap batches, stop drains the queue, and the
+default lane count follows the usable cores."""
 
 from __future__ import annotations
 
@@ -117,58 +117,6 @@ def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_a
 
     alone = asyncio.run(scenario())
     assert alone < 0.05 + 0.02 and sizes == [1, 1, 8]
-
-
-def threads_of_predictions(monkeypatch) -> list[int]:
-    """The thread of every model call from now on (the real model still answers)."""
-    real_predict, threads = LoadedModel.predict, []
-
-    def recorded(self, batch):
-        threads.append(threading.get_ident())
-        return real_predict(self, batch)
-
-    monkeypatch.setattr(LoadedModel, "predict", recorded)
-    return threads
-
-
-def test_a_lone_window_after_quiet_runs_on_the_event_loop_and_a_prompt_one_on_a_lane(registry, monkeypatch):
-    model, inputs = windows(registry, 3)
-    quiet_s = 0.05
-    assert model.batch1_s <= quiet_s / 2  # timed at warm-up
-    threads = threads_of_predictions(monkeypatch)
-
-    async def scenario() -> tuple[np.ndarray, int]:
-        batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1, inline_after_s=quiet_s)
-        batcher.start()
-        try:
-            first = await batcher.predict(inputs[:1])  # nothing before it: quiet
-            prompt = await batcher.predict(inputs[1:2])  # right after the first
-            await asyncio.sleep(quiet_s * 1.5)
-            after_quiet = await batcher.predict(inputs[2:])
-        finally:
-            await batcher.stop()
-        return np.concatenate([first, prompt, after_quiet]), threading.get_ident()
-
-    answers, loop_thread = asyncio.run(scenario())
-    np.testing.assert_allclose(answers, model.predict(inputs), atol=1e-3)
-    assert threads[0] == loop_thread and threads[1] != loop_thread and threads[2] == loop_thread
-
-
-def test_a_model_slower_than_half_the_quiet_never_runs_on_the_event_loop(registry, monkeypatch):
-    model, inputs = windows(registry, 1)
-    threads = threads_of_predictions(monkeypatch)
-
-    async def scenario() -> int:
-        batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1, inline_after_s=model.batch1_s * 1.5)
-        batcher.start()
-        try:
-            await batcher.predict(inputs)
-        finally:
-            await batcher.stop()
-        return threading.get_ident()
-
-    loop_thread = asyncio.run(scenario())
-    assert threads and threads[0] != loop_thread
 
 
 def test_stop_answers_everything_already_queued(registry):
