@@ -4,10 +4,11 @@
         service/models/h36m-small-t10.onnx+checkpoints/h36m-small-t10/best.pt
 
 Each argument is one variant: models joined by '+' are an ensemble (each future frame the mean of the models
-that forecast it, over the longest model's horizon), and a ':mirror' suffix averages the variant's forecast with its mirrored forecast of the mirrored poses (what `mgcn-export
---mirror-average` builds into one graph). Models may be .onnx files or checkpoints. srnn8 and 256 windows,
-32-joint MPJPE in mm. A variant of k models costs k forward passes, twice that mirrored: its batch-1 time is
-about that multiple of one model's (`bench/predictor.py`).
+that forecast it, over the longest model's horizon), and a ':mirror' suffix averages the variant's forecast
+with its mirrored forecast of the mirrored poses (what `mgcn-export --mirror-average` builds into one graph).
+Models may be .onnx files or checkpoints. srnn8 and 256 windows, 32-joint MPJPE in mm. A variant of k models
+costs k forward passes, twice that mirrored: its batch-1 time is about that multiple of one model's
+(`bench/predictor.py`).
 """
 
 from __future__ import annotations

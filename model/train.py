@@ -18,6 +18,7 @@ from tqdm import tqdm
 from model.checkpoint import read_checkpoint, torch_predictor
 from model.data import default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
+from model.data.expmap_text import FRAME_STEP
 from model.evaluation import Scorer, evaluate, scorer
 from model.mgcn import MGCN
 from model.presets import PRESETS, make_config
@@ -61,7 +62,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="decay of an exponential moving average of the weights (0: off); "
                              "validation and checkpoints then use the average")
     parser.add_argument("--stride", type=int, default=1, help="frames between training windows")
-    parser.add_argument("--phases", type=int, choices=[1, 2], default=1,
+    parser.add_argument("--phases", type=int, choices=range(1, FRAME_STEP + 1), default=1,
                         help="2: train on both 25 fps samplings of each 50 fps recording (twice the windows)")
     parser.add_argument("--actions", nargs="*", default=None, help="train on these actions only")
     parser.add_argument("--seed", type=int, default=0)

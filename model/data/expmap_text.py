@@ -10,6 +10,9 @@ from model.kinematics import forward_kinematics
 from model.skeleton import Skeleton
 
 
+FRAME_STEP = 2  # 50 -> 25 fps: a recording holds two interleaved 25 fps samplings (phases)
+
+
 class MalformedFileError(ValueError):
     """A motion file that cannot be read as exp-map rows; the message names file and line."""
 
@@ -28,21 +31,21 @@ def read_rows(path: Path, values_per_frame: int) -> np.ndarray:
     return rows
 
 
-def rows_to_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = 2) -> np.ndarray:
+def rows_to_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = FRAME_STEP) -> np.ndarray:
     """50 -> 25 fps (every `frame_step`-th frame from the first), global motion removed, FK to mm."""
     rows = rows[::frame_step].copy()
     rows[:, :6] = 0.0  # global translation and root rotation, as the literature does
     return forward_kinematics(rows, skeleton).astype(np.float32)
 
 
-def rows_to_angles(rows: np.ndarray, frame_step: int = 2) -> np.ndarray:
+def rows_to_angles(rows: np.ndarray, frame_step: int = FRAME_STEP) -> np.ndarray:
     """50 -> 25 fps, global translation and rotation zeroed: (frames, values / 3, 3) exp-map triplets."""
     rows = rows[::frame_step].copy()
     rows[:, :6] = 0.0
     return rows.reshape(len(rows), -1, 3)
 
 
-def rows_to_world_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = 2) -> np.ndarray:
+def rows_to_world_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = FRAME_STEP) -> np.ndarray:
     """50 -> 25 fps, FK to mm with the global motion kept, as a client sending `"frame": "world"` poses would
     see them."""
     return forward_kinematics(rows[::frame_step], skeleton).astype(np.float32)

@@ -10,7 +10,7 @@ from typing import Literal
 
 import numpy as np
 
-from model.data.expmap_text import read_rows, rows_to_angles, rows_to_positions, rows_to_world_positions
+from model.data.expmap_text import FRAME_STEP, read_rows, rows_to_angles, rows_to_positions, rows_to_world_positions
 from model.skeleton import CMU, H36M, Skeleton
 
 log = logging.getLogger(__name__)
@@ -67,7 +67,6 @@ Representation = Literal["positions", "expmap", "world"]  # world: positions wit
 # 50 fps exp-map rows -> one 25 fps sampling of them, per representation
 CONVERTERS = {"positions": rows_to_positions, "expmap": lambda rows, skeleton: rows_to_angles(rows),
               "world": rows_to_world_positions}
-FRAME_STEP = 2  # 50 -> 25 fps: a recording holds two interleaved 25 fps samplings (phases)
 
 
 @dataclass(frozen=True)
