@@ -4,7 +4,10 @@ and a binary websocket stream's round trip, against a real mgcn-serve on loopbac
     python bench/single_stream.py --requests 2000 --json bench/results/single_stream.json
 
 The server's overhead is its reported latency minus the bare onnxruntime call at batch 1 (the same model,
-session options and thread count as the service).
+session options and thread count as the service). The bare call is timed twice: back to back, as the HTTP
+requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines measured here a
+call after 10 ms idle took about twice as long as a back-to-back one (its code and weights leave the caches
+while the core idles), so the stream's round trip is judged against the paced call.
 """
 
 from __future__ import annotations
@@ -32,20 +35,25 @@ POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
 PACE_PER_S = 100  # poses a second on the stream: the service allows 200 (MGCN_WS_MAX_MESSAGES_PER_S)
 
 
-def median_ms(call, repeats: int) -> float:
+def median_ms(call, repeats: int, pause_s: float = 0.0) -> float:
+    """p50 of `call`, with `pause_s` of sleep before each timed call."""
     times = []
     for _ in range(repeats):
+        if pause_s:
+            time.sleep(pause_s)
         started = time.perf_counter()
         call()
         times.append((time.perf_counter() - started) * 1000)
     return statistics.median(times)
 
 
-def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
-    """(the onnxruntime call at batch 1, the radii of one window at coverage 0.9), p50 ms."""
+def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float]:
+    """(the onnxruntime call at batch 1 back to back, the same paced like the stream, the radii of one window
+    at coverage 0.9), p50 ms."""
     model = ModelRegistry.load(Settings()).models[model_name]
     radii = model.card.calibration
     return (median_ms(lambda: model.predict(window[None]), repeats),
+            median_ms(lambda: model.predict(window[None]), repeats, 1 / PACE_PER_S),
             median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats))
 
 
@@ -95,14 +103,17 @@ def main() -> None:
         stream = asyncio.run(stream_ms(port, args.model, window, args.requests))
     finally:
         deployment.stop()
-    bare, radii = bare_call_ms(args.model, window, args.requests)
-    result = {"model": args.model, "bare_call_ms": bare, "radii_ms": radii, "http_round_trip_ms": http_round_trip,
-              "http_server_reported_ms": http_reported, "server_overhead_ms": http_reported - bare,
-              "stream_round_trip_ms": stream}
+    bare, paced, radii = bare_call_ms(args.model, window, args.requests)
+    result = {"model": args.model, "bare_call_ms": bare, "paced_bare_call_ms": paced, "radii_ms": radii,
+              "http_round_trip_ms": http_round_trip, "http_server_reported_ms": http_reported,
+              "server_overhead_ms": http_reported - bare, "stream_round_trip_ms": stream,
+              "stream_over_paced_call_ms": stream - paced}
     print(f"| one client, {args.model} | p50 ms |\n|---|---|\n| bare onnxruntime call, batch 1 | {bare:.3f} |\n"
+          f"| the same, one call every {1000 / PACE_PER_S:g} ms (paced like the stream) | {paced:.3f} |\n"
           f"| HTTP predict, round trip | {http_round_trip:.3f} |\n| HTTP predict, latency the server reports | "
           f"{http_reported:.3f} (overhead {http_reported - bare:.3f}) |\n| websocket stream (binary), round trip | "
-          f"{stream:.3f} |\n| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
+          f"{stream:.3f} (over the paced call {stream - paced:.3f}) |\n"
+          f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1))

@@ -1,4 +1,5 @@
-"""numpy in place of two torch CPU kernels that are slow on the machines measured here: tanh and dropout masks.
+"""numpy in place of two torch CPU kernels that are slow on the machines measured here (tanh and dropout
+masks), and a node-axis matmul without the copies torch's own makes.
 
 On this project's CPUs torch's float32 tanh took about 10x numpy's, and its Bernoulli sampling (one
 Mersenne-Twister draw per element, one thread) about 5x these masks; together they were over a third of a
@@ -17,9 +18,12 @@ WORD_VALUES = 1 << 16  # a dropout mask element is one uniform 16-bit word
 SEED_BOUND = 1 << 62
 
 
+def _capturing() -> bool:
+    return torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling() or torch.jit.is_tracing()
+
+
 def _numpy_can_run(x: torch.Tensor) -> bool:
-    capturing = torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling() or torch.jit.is_tracing()
-    return x.device.type == "cpu" and x.dtype == torch.float32 and not capturing
+    return x.device.type == "cpu" and x.dtype == torch.float32 and not _capturing()
 
 
 class _NumpyTanh(torch.autograd.Function):
@@ -72,3 +76,17 @@ class Dropout(nn.Module):
         kept = (words >= self.threshold).astype(np.float32)
         kept *= np.float32(1.0 / (1.0 - self.p))
         return torch.from_numpy(kept).view(shape)
+
+
+def node_matmul(matrix: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """matrix (M, K) @ x (batch, K, F) -> (batch, M, F), as one batched mm over a broadcast matrix.
+
+    torch computes a 2-D @ 3-D product as one mm with the batch folded into the columns: it transposes x
+    into a copy and the result back into another, and backward copies twice more. Those copies were about
+    a fifth of a `small` training step (docs/training.md). The matrix is cast before it is broadcast, so
+    autocast casts M x K values, not batch x M x K. Graph capture keeps the plain matmul, which exports as
+    one MatMul.
+    """
+    if x.device.type != "cpu" or _capturing():
+        return matrix @ x
+    return torch.bmm(matrix.to(x.dtype).expand(x.shape[0], -1, -1), x)

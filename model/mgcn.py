@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from model.dct import dct_matrix, padding_indices
-from model.fast_cpu import Dropout, tanh
+from model.fast_cpu import Dropout, node_matmul, tanh
 from model.presets import MGCNConfig
 from model.skeleton import Skeleton, get_angle_nodes, get_skeleton
 
@@ -51,7 +51,7 @@ class GraphConv(nn.Module):
         self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = self.adjacency @ (x @ self.weight)
+        y = node_matmul(self.adjacency, x @ self.weight)
         return y if self.bias is None else y + self.bias
 
 
@@ -114,8 +114,8 @@ class ComponentMLP(nn.Module):
         self.b_out = nn.Parameter(torch.zeros(target_nodes, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, source_nodes, features)
-        hidden = tanh((self.w_in * self.mask_in) @ x + self.b_in)
-        return (self.w_out * self.mask_out) @ hidden + self.b_out
+        hidden = tanh(node_matmul(self.w_in * self.mask_in, x) + self.b_in)
+        return node_matmul(self.w_out * self.mask_out, hidden) + self.b_out
 
 
 class ComponentMean(nn.Module):
@@ -134,7 +134,7 @@ class ComponentMean(nn.Module):
         self.register_buffer("matrix", matrix)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.matrix @ x
+        return node_matmul(self.matrix, x)
 
 
 @dataclass(frozen=True)
@@ -294,11 +294,12 @@ class MGCN(nn.Module):
         """
         with torch.autocast(observed_mm.device.type, enabled=False):
             padded = observed_mm.float().index_select(1, self.padding) / self.unit
-            coefficients = (self.dct @ padded).transpose(1, 2)  # (batch, nodes, frames)
+            coefficients = node_matmul(self.dct, padded).transpose(1, 2)  # (batch, nodes, frames)
         h = self.features(coefficients)
         residual = self.decoder(h["s1"], self.stm.up["s2"](h["s2"]), self.stm.up["s3"](h["s3"]))
         with torch.autocast(observed_mm.device.type, enabled=False):
-            return (self.idct @ (coefficients + residual.float()).transpose(1, 2)) * self.unit  # global residual
+            # the global residual, then the IDCT
+            return node_matmul(self.idct, (coefficients + residual.float()).transpose(1, 2)) * self.unit
 
     def forward(self, observed_mm: torch.Tensor) -> torch.Tensor:
         """(batch, input_frames, J*3) mm -> (batch, horizon, J*3) mm: the contract export and service rely on."""

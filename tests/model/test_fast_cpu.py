@@ -1,12 +1,15 @@
 """numpy stand-ins for torch CPU kernels: tanh (values and gradient) and dropout (rate, scale, gradient, eval
-identity, masks seeded by torch)."""
+identity, masks seeded by torch); the node-axis matmul (values, gradients, exported form)."""
 
 from __future__ import annotations
 
+import io
+
+import onnx
 import pytest
 import torch
 
-from model.fast_cpu import Dropout, tanh
+from model.fast_cpu import Dropout, node_matmul, tanh
 
 
 def test_tanh_matches_torch_in_value_and_gradient():
@@ -57,3 +60,36 @@ def test_eval_mode_and_zero_rate_are_the_identity():
     assert Dropout(0.0).train()(x) is x
     with pytest.raises(ValueError, match="dropout probability"):
         Dropout(1.0)
+
+
+def test_node_matmul_is_the_matmul_in_value_and_gradient():
+    matrix = torch.randn(30, 66, requires_grad=True)
+    x = torch.randn(16, 66, 64, requires_grad=True)
+    y = node_matmul(matrix, x)
+    assert torch.allclose(y, matrix @ x, atol=1e-5)
+    grad = torch.randn_like(y)
+    y.backward(grad)
+    assert torch.allclose(matrix.grad, torch.einsum("bmf,bkf->mk", grad, x.detach()), atol=1e-3)
+    assert torch.allclose(x.grad, matrix.detach().T @ grad, atol=1e-4)
+
+
+def test_node_matmul_under_bf16_autocast_casts_the_matrix_once():
+    matrix, x = torch.randn(66, 66), torch.randn(8, 66, 64)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        y = node_matmul(matrix, x)
+        expected = matrix @ x
+    assert y.dtype == torch.bfloat16 and torch.equal(y, expected)
+
+
+def test_node_matmul_exports_as_one_matmul():
+    class Conv(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.matrix = torch.nn.Parameter(torch.randn(66, 66))
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            return node_matmul(self.matrix, x)
+
+    buffer = io.BytesIO()
+    torch.onnx.export(Conv(), (torch.randn(2, 66, 64),), buffer, dynamo=False)
+    assert [n.op_type for n in onnx.load_from_string(buffer.getvalue()).graph.node] == ["MatMul"]
