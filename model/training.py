@@ -185,5 +185,7 @@ class WeightAverage:
 
 
 def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Optimizer:
-    """Adam, the paper's optimiser, in its single-kernel form where the device has one."""
-    return torch.optim.Adam(model.parameters(), lr=lr, foreach=True)
+    """Adam, the paper's optimiser, fused into one kernel where torch has it (CPU, CUDA): the foreach form was
+    several times slower on `small`'s many small tensors, for the same update up to float rounding."""
+    fused = next(model.parameters()).device.type in ("cpu", "cuda")
+    return torch.optim.Adam(model.parameters(), lr=lr, fused=fused, foreach=None if fused else True)
