@@ -8,7 +8,10 @@ import json
 import math
 import os
 import platform
+import signal
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -171,6 +174,21 @@ def ensemble_teacher(paths: list[Path | str], horizon: int, device: torch.device
     return teach
 
 
+@contextmanager
+def stop_requests() -> Iterator[list[int]]:
+    """Turns SIGTERM and SIGINT into a request to stop after the current batch, so that a run stopped by
+    hand (or by a scheduler) still validates and writes a resumable last.pt; the list holds the signals
+    received. The previous handlers come back on exit."""
+    received: list[int] = []
+    stopping = (signal.SIGTERM, signal.SIGINT)
+    previous = {s: signal.signal(s, lambda number, _frame: received.append(number)) for s in stopping}
+    try:
+        yield received
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+
+
 def train(args: argparse.Namespace) -> Path:
     torch.set_num_threads(max(1, args.threads))
     torch.manual_seed(args.seed)
@@ -264,63 +282,65 @@ def train(args: argparse.Namespace) -> Path:
     budget_s = args.max_minutes * 60 if args.max_minutes else math.inf
     print(f"{len(windows)} training windows of {length} frames, {sum(p.numel() for p in model.parameters())} "
           f"parameters, device {device}, precision {precision}, compile {'on' if args.compile else 'off'}")
-    for epoch in range(first_epoch, args.epochs + 1):
-        model.train()
-        order = torch.randperm(len(starts), generator=generator).to(device)
-        total, count, stopped_early = 0.0, 0, False
-        with tqdm(range(steps_per_epoch), desc=f"epoch {epoch}", unit="batch", leave=False,
-                  mininterval=10) as progress:
-            for index in progress:
-                batch = frames[starts[order[index * batch_size:(index + 1) * batch_size]][:, None] + steps]
-                loss = step(augment(batch, generator))
-                scheduler.step()
-                if average is not None:
-                    average.update(model)
-                total, count = total + loss.item() * len(batch), count + len(batch)
-                if index % 50 == 0:
-                    progress.set_postfix(loss_mm=f"{total / count:.2f}")
-                if time.monotonic() - started > budget_s:
-                    stopped_early = True
-                    break
-        validation = (spec.validation_protocol,)
-        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
-                           representation=representation)
-        score = validation_score(results, spec.validation_protocol, representation)
-        seconds = elapsed_before + time.monotonic() - started
-        key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
-        record = {"epoch": epoch, "train_loss_" + key.rsplit("_", 1)[1]: total / max(count, 1), key: score,
-                  "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
-                  "lr": optimizer.param_groups[0]["lr"],
-                  "seconds": round(seconds, 1), "complete": not stopped_early}
-        if average is not None:  # what the average gains over the live weights, measured every epoch
-            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
-                            representation=representation)
-            record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
-                                                                         representation)
-        with log_path.open("a") as log:
-            log.write(json.dumps(record) + "\n")
-        print(json.dumps(record))
-        # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
-        # enough to commit when a run continues in a later session).
-        weights = {
-            "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
-            "epoch": epoch, "seconds": seconds, "precision": precision,
-            "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {args.threads} threads",
-            "args": {k: _plain(v) for k, v in vars(args).items()},
-        }
-        resumable = {
-            **weights, "training_model": model.state_dict() if average is not None else None,
-            "averaged_steps": average.updates if average is not None else 0,
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
-            "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
-        }
-        if score < best_score:
-            best_score = score
-            torch.save({**weights, key: score}, best_path)
-        torch.save(resumable, last_path)
-        if stopped_early:
-            print(f"stopped after the {args.max_minutes}-minute budget; resume with --resume")
-            break
+    with stop_requests() as received:
+        for epoch in range(first_epoch, args.epochs + 1):
+            model.train()
+            order = torch.randperm(len(starts), generator=generator).to(device)
+            total, count, stopped_early = 0.0, 0, False
+            with tqdm(range(steps_per_epoch), desc=f"epoch {epoch}", unit="batch", leave=False,
+                      mininterval=10) as progress:
+                for index in progress:
+                    batch = frames[starts[order[index * batch_size:(index + 1) * batch_size]][:, None] + steps]
+                    loss = step(augment(batch, generator))
+                    scheduler.step()
+                    if average is not None:
+                        average.update(model)
+                    total, count = total + loss.item() * len(batch), count + len(batch)
+                    if index % 50 == 0:
+                        progress.set_postfix(loss_mm=f"{total / count:.2f}")
+                    if received or time.monotonic() - started > budget_s:
+                        stopped_early = True
+                        break
+            validation = (spec.validation_protocol,)
+            results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
+                               representation=representation)
+            score = validation_score(results, spec.validation_protocol, representation)
+            seconds = elapsed_before + time.monotonic() - started
+            key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
+            record = {"epoch": epoch, "train_loss_" + key.rsplit("_", 1)[1]: total / max(count, 1), key: score,
+                      "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
+                      "lr": optimizer.param_groups[0]["lr"],
+                      "seconds": round(seconds, 1), "complete": not stopped_early}
+            if average is not None:  # what the average gains over the live weights, measured every epoch
+                live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
+                                representation=representation)
+                record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
+                                                                             representation)
+            with log_path.open("a") as log:
+                log.write(json.dumps(record) + "\n")
+            print(json.dumps(record))
+            # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
+            # enough to commit when a run continues in a later session).
+            weights = {
+                "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
+                "epoch": epoch, "seconds": seconds, "precision": precision,
+                "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {args.threads} threads",
+                "args": {k: _plain(v) for k, v in vars(args).items()},
+            }
+            resumable = {
+                **weights, "training_model": model.state_dict() if average is not None else None,
+                "averaged_steps": average.updates if average is not None else 0,
+                "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
+                "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
+            }
+            if score < best_score:
+                best_score = score
+                torch.save({**weights, key: score}, best_path)
+            torch.save(resumable, last_path)
+            if stopped_early or received:
+                why = signal.Signals(received[0]).name if received else f"the {args.max_minutes}-minute budget"
+                print(f"stopped after {why}; resume with --resume")
+                break
     return best_path
 
 

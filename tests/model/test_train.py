@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
@@ -117,3 +122,28 @@ def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(
     with pytest.raises(SystemExit, match="fixes the network"):
         mgcn_train(common + ["--horizon", "25", "--init", str(source), "--out", str(tmp_path / "other")])
 
+
+
+def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synthetic_root, tmp_path):
+    out = tmp_path / "run"
+    log_path = out / "log.jsonl"
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "64", "--stride", "10", "--threads", "1", "--data-root", str(synthetic_root), "--out", str(out)]
+    run = subprocess.Popen([sys.executable, "-c", "import sys; from model.train import main; main(sys.argv[1:])",
+                            *common, "--epochs", "500"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                           cwd=os.getcwd())
+    deadline = time.monotonic() + 180
+    while not (log_path.exists() and log_path.read_text().strip()) and time.monotonic() < deadline:
+        assert run.poll() is None, run.stdout.read()
+        time.sleep(0.2)
+    run.send_signal(signal.SIGTERM)
+    output, _ = run.communicate(timeout=180)
+    assert run.returncode == 0, output
+    assert "stopped after SIGTERM; resume with --resume" in output
+    epochs = [json.loads(line)["epoch"] for line in log_path.read_text().splitlines()]
+    assert 1 <= len(epochs) < 500 and epochs == list(range(1, len(epochs) + 1))
+    import torch
+
+    assert torch.load(out / "last.pt", weights_only=False)["epoch"] == epochs[-1]
+    mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1)])
+    assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
