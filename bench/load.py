@@ -239,7 +239,7 @@ def flop_ceiling(model: str) -> float:
     from bench.predictor import gemm_peak_gflops
     card = json.loads((ROOT / "service" / "models" / f"{model}.json").read_text())
     from model.info import cost
-    passes = 2 if card.get("mirror_average") else 1  # a mirror-averaged model runs each window twice
+    passes = card.get("passes", 2 if card.get("mirror_average") else 1)  # mirror-averaged: each window twice
     flops = cost(card["preset"], card["horizon"], card["skeleton"]["name"])["flops"] * passes
     return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
 

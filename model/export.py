@@ -21,6 +21,7 @@ from model.kinematics import forward_kinematics
 from model.metrics import FPS
 from model.calibration import calibrate_predictor, calibrate_world
 from model.checkpoint import load_checkpoint, torch_predictor
+from model.ensemble import EnsembleAveraged
 from model.mgcn import MGCN, GraphConvLayer, node_layout
 from model.mirror import MirrorAveraged
 from model.skeleton import get_angle_nodes, get_skeleton
@@ -32,7 +33,16 @@ OPSET = 17
 # reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
 PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
 MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
-Network = MGCN | MirrorAveraged  # what is exported: a network, or its test-time mirror average
+Network = MGCN | MirrorAveraged | EnsembleAveraged  # a network, its test-time mirror average, an ensemble
+
+
+def forward_passes(network: Network) -> int:
+    """How many network passes one window costs: what the registry ranks a horizon's default by."""
+    if isinstance(network, MirrorAveraged):
+        return 2 * forward_passes(network.network)
+    if isinstance(network, EnsembleAveraged):
+        return sum(forward_passes(member) for member in network.networks)
+    return 1
 
 
 class FoldedNorm(nn.Module):
@@ -181,9 +191,25 @@ def validation_summary(network: Network, spec: DatasetSpec, sequences: list[Sequ
                            for p, t in results.items()}}
 
 
+def _member(checkpoint: Path, state: dict) -> dict:
+    """What a card says of one ensemble member: where it came from, its network and its training."""
+    return {"checkpoint": str(checkpoint), "config": state["config"], "epochs": state["epoch"],
+            "arguments": state.get("args", {})}
+
+
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
-                      preset: str | None = None, mirror_average: bool = False) -> Path:
+                      preset: str | None = None, mirror_average: bool = False,
+                      members: list[Path] | tuple[Path, ...] = ()) -> Path:
+    """`members`: further checkpoints whose mean forecast with `checkpoint`'s is exported (an ensemble)."""
     network, state = load_checkpoint(checkpoint)
+    ensemble = []
+    if members:
+        loaded = [load_checkpoint(path) for path in members]
+        for path, (_, other) in zip(members, loaded):
+            if other["dataset"] != state["dataset"]:
+                raise ValueError(f"{path} was trained on {other['dataset']}, {checkpoint} on {state['dataset']}")
+        network = EnsembleAveraged([network, *(member for member, _ in loaded)])
+        ensemble = [_member(checkpoint, state), *(_member(p, s) for p, (_, s) in zip(members, loaded))]
     representation = network.config.representation
     if mirror_average:  # the graph, its validation, parity and calibration are all of the averaged forecast
         network = MirrorAveraged(network)
@@ -201,7 +227,10 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         draft.unlink()
         raise RuntimeError(f"onnxruntime differs from PyTorch by {parity:.6f} {UNITS[representation]} "
                            f"(> {PARITY_LIMIT[representation]})")
-    card = make_card(name, network, state, validation, parity) | {"mirror_average": mirror_average}
+    card = make_card(name, network, state, validation, parity) | {"mirror_average": mirror_average,
+                                                                   "passes": forward_passes(network)}
+    if ensemble:
+        card["ensemble"] = ensemble
     if sequences is not None and representation == "positions":  # radii for "uncertainty" requests: split conformal on the validation windows
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
@@ -238,8 +267,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data-root", type=Path, default=None)
     parser.add_argument("--mirror-average", action="store_true",
                         help="position models: average the forecast with the mirrored forecast of the mirrored poses")
+    parser.add_argument("--with", dest="members", type=Path, action="append", default=[], metavar="CHECKPOINT",
+                        help="export the mean forecast of the checkpoint and this one (repeatable: an ensemble; "
+                             "same dataset, skeleton, representation, frames and horizon)")
     args = parser.parse_args(argv)
-    path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset, args.mirror_average)
+    try:
+        path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset,
+                                 args.mirror_average, args.members)
+    except ValueError as error:
+        parser.error(str(error))
     card = json.loads(path.with_suffix(".json").read_text())
     units = card["units"]
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), parity {card[f'parity_max_abs_{units}']:.6f} {units}")

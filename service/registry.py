@@ -71,7 +71,8 @@ class ModelCard:
     offsets_mm: np.ndarray | None  # (full_tree_joints, 3) bone offsets: angle models' forward kinematics
     representation: str = "positions"  # "positions" (mm) or "expmap" (joint angles, rad)
     angles: CardAngles | None = None  # an expmap model's nodes
-    mirror_average: bool = False  # two passes a window (test-time mirroring): never a horizon's default
+    mirror_average: bool = False  # the forecast averaged with the mirrored forecast of the mirrored poses
+    passes: int = 1  # network passes a window (mirror averaging, ensembles): a default is a one-pass model
 
     @property
     def joints(self) -> int:
@@ -107,6 +108,7 @@ class ModelCard:
                 representation=str(card.get("representation", "positions")),
                 angles=CardAngles.from_card(card["angles"]) if card.get("angles") else None,
                 mirror_average=bool(card.get("mirror_average", False)),
+                passes=int(card.get("passes", 2 if card.get("mirror_average") else 1)),
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None
@@ -176,8 +178,8 @@ class ModelRegistry:
         self.models = {m.card.name: m for m in models}
         self._defaults: dict[int, LoadedModel] = {}
         # the default for a horizon: a one-pass Human3.6M position model, what the stream capacity is sized for
-        # (angle models and mirror-averaged ones, at twice the cost a window, are asked for by name)
-        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.mirror_average,
+        # (angle models, and mirror-averaged or ensemble ones at several passes a window, are asked for by name)
+        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.passes,
                                                    m.card.skeleton != "h36m", m.card.name)):
             self._defaults.setdefault(model.card.horizon, model)
 

@@ -47,7 +47,7 @@ def list_models(engine: EngineDep) -> Response:
             "input_frames": card.input_frames,
             "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
             "fps": card.fps, "units": card.units, "representation": card.representation,
-            "mirror_average": card.mirror_average,
+            "mirror_average": card.mirror_average, "passes": card.passes,
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],

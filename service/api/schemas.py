@@ -123,6 +123,8 @@ class ModelInfo(BaseModel):
     representation: str = Field(..., description="'positions' (mm) or 'expmap' (joint angles, rad)")
     mirror_average: bool = Field(False, description="the forecast averaged with the mirrored forecast of the mirrored "
                                                     "poses: more accurate, two passes a window, never a default")
+    passes: int = Field(1, description="network passes a window (2 mirror-averaged, one per member of an "
+                                       "ensemble); only one-pass models are defaults")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")

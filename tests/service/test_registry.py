@@ -32,18 +32,23 @@ def test_an_empty_models_folder_is_an_error(tmp_path):
         ModelRegistry.load(make_settings(models_dir=tmp_path))
 
 
-def test_a_mirror_averaged_model_is_asked_for_by_name_and_never_a_default(tmp_path, models_dir):
-    """It runs every window twice; the defaults are what the stream capacity is measured with."""
+@pytest.mark.parametrize("several_passes", [{}, {"mirror_average": False, "passes": 3}],
+                         ids=["mirrored card without passes", "ensemble card"])
+def test_a_model_of_several_passes_is_asked_for_by_name_and_never_a_default(tmp_path, models_dir, several_passes):
+    """It runs every window more than once; the defaults are what the stream capacity is measured with. Cards
+    written before `passes` existed count a mirror-averaged model as two."""
     pytest.importorskip("onnx", reason="rewriting a card needs the training install")
     from model.export import attach_card
 
-    card = json.loads((models_dir / "h36m-small-t25-mirrored.json").read_text())
+    card = {k: v for k, v in json.loads((models_dir / "h36m-small-t25-mirrored.json").read_text()).items()
+            if k != "passes"}
     shutil.copy(models_dir / "h36m-small-t25-mirrored.onnx", tmp_path / "first.onnx")
-    attach_card(tmp_path / "first.onnx", {**card, "name": "h36m-a-mirrored"})  # sorts before the one-pass model
+    # the name sorts before the one-pass model's
+    attach_card(tmp_path / "first.onnx", {**card, "name": "h36m-a-several", **several_passes})
     for suffix in (".onnx", ".json"):
         shutil.copy(models_dir / f"h36m-small-t25{suffix}", tmp_path)
     registry = ModelRegistry.load(make_settings(models_dir=tmp_path))
-    assert registry.models["h36m-a-mirrored"].card.mirror_average
-    assert not registry.models["h36m-small-t25"].card.mirror_average
+    assert registry.models["h36m-a-several"].card.passes == several_passes.get("passes", 2)
+    assert registry.models["h36m-small-t25"].card.passes == 1
     assert registry.resolve(None, 25).card.name == "h36m-small-t25"
-    assert registry.resolve("h36m-a-mirrored", 10).card.name == "h36m-a-mirrored"
+    assert registry.resolve("h36m-a-several", 10).card.name == "h36m-a-several"
