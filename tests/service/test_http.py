@@ -29,7 +29,11 @@ def test_models_list_every_model_with_its_card(client, registry):
         assert model["units"] == {"positions": "mm", "expmap": "rad"}[model["representation"]]
         assert len(model["skeleton"]["joint_names"]) == len(model["skeleton"]["parents"])
         assert model["accuracy"] is not None
+        assert model["passes"] == registry.models[model["name"]].card.passes >= 1
     assert set(body["default_by_horizon"]) >= {"10", "25"}
+    passes = {m["name"]: m["passes"] for m in body["models"]}
+    assert passes["h36m-ensemble-t10"] == passes["h36m-small-t25-mirrored"] == 2
+    assert all(passes[name] == 1 for name in body["default_by_horizon"].values())
 
 
 @pytest.mark.parametrize("horizon", [10, 25])
