@@ -237,10 +237,11 @@ def flop_ceiling(model: str) -> float:
     """Sessions at 25 fps the GEMM peak allows for this model's FLOPs (the physical limit here)."""
     sys.path.insert(0, str(ROOT))
     from bench.predictor import gemm_peak_gflops
-    card = json.loads((ROOT / "service" / "models" / f"{model}.json").read_text())
     from model.info import cost
-    passes = card.get("passes", 2 if card.get("mirror_average") else 1)  # mirror-averaged: each window twice
-    flops = cost(card["preset"], card["horizon"], card["skeleton"]["name"])["flops"] * passes
+    from service.registry import ModelCard
+    card_path = ROOT / "service" / "models" / f"{model}.json"
+    card = ModelCard.from_json(card_path.read_text(), card_path)  # passes: mirror-averaged, each window twice
+    flops = cost(card.preset, card.horizon, card.skeleton)["flops"] * card.passes
     return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
 
 

@@ -123,8 +123,9 @@ def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(
         mgcn_train(common + ["--horizon", "25", "--init", str(source), "--out", str(tmp_path / "other")])
 
 
-
 def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synthetic_root, tmp_path):
+    import torch
+
     out = tmp_path / "run"
     log_path = out / "log.jsonl"
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
@@ -142,8 +143,6 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     assert "stopped after SIGTERM; resume with --resume" in output
     epochs = [json.loads(line)["epoch"] for line in log_path.read_text().splitlines()]
     assert 1 <= len(epochs) < 500 and epochs == list(range(1, len(epochs) + 1))
-    import torch
-
     assert torch.load(out / "last.pt", weights_only=False)["epoch"] == epochs[-1]
     mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1)])
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
