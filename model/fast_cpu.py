@@ -78,15 +78,22 @@ class Dropout(nn.Module):
         return torch.from_numpy(kept).view(shape)
 
 
-def node_matmul(matrix: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    """matrix (M, K) @ x (batch, K, F) -> (batch, M, F), as one batched mm over a broadcast matrix.
+def node_matmul(matrix: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    """matrix (M, K) @ x (batch, K, F) [+ bias broadcast to (batch, M, F)] -> (batch, M, F), as one batched mm
+    over a broadcast matrix, the bias added by the product itself.
 
     torch computes a 2-D @ 3-D product as one mm with the batch folded into the columns: it transposes x
     into a copy and the result back into another, and backward copies twice more. Those copies were about
     a fifth of a `small` training step (docs/training.md). The matrix is cast before it is broadcast, so
-    autocast casts M x K values, not batch x M x K. Graph capture keeps the plain matmul, which exports as
-    one MatMul.
+    autocast casts M x K values, not batch x M x K. A bias goes into `baddbmm`, which saves a pass over the
+    result (under bf16 autocast a separate add of a float32 bias was a slow mixed-dtype pass); the result has
+    the dtype that `matrix @ x + bias` would have. Graph capture keeps the plain ops, which export as one
+    MatMul and one Add.
     """
     if x.device.type != "cpu" or _capturing():
-        return matrix @ x
-    return torch.bmm(matrix.to(x.dtype).expand(x.shape[0], -1, -1), x)
+        product = matrix @ x
+        return product if bias is None else product + bias
+    broadcast = matrix.to(x.dtype).expand(x.shape[0], -1, -1)
+    if bias is None:
+        return torch.bmm(broadcast, x)
+    return torch.baddbmm(bias.to(x.dtype), broadcast, x).to(torch.promote_types(x.dtype, bias.dtype))

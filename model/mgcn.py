@@ -51,8 +51,7 @@ class GraphConv(nn.Module):
         self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = node_matmul(self.adjacency, x @ self.weight)
-        return y if self.bias is None else y + self.bias
+        return node_matmul(self.adjacency, x @ self.weight, self.bias)
 
 
 class NodeFeatureBatchNorm(nn.BatchNorm1d):
@@ -114,8 +113,8 @@ class ComponentMLP(nn.Module):
         self.b_out = nn.Parameter(torch.zeros(target_nodes, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, source_nodes, features)
-        hidden = tanh(node_matmul(self.w_in * self.mask_in, x) + self.b_in)
-        return node_matmul(self.w_out * self.mask_out, hidden) + self.b_out
+        hidden = tanh(node_matmul(self.w_in * self.mask_in, x, self.b_in))
+        return node_matmul(self.w_out * self.mask_out, hidden, self.b_out)
 
 
 class ComponentMean(nn.Module):

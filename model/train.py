@@ -11,7 +11,7 @@ import platform
 import signal
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,7 @@ from model.evaluation import Scorer, evaluate, scorer
 from model.mgcn import MGCN
 from model.presets import PRESETS, make_config
 from model.evaluate import ensemble_predictor
+from model.parallel import Replica, resolve_processes, run_replicated
 from model.training import (PRECISION_CHOICES, Augmenter, Recipe, Teacher, WeightAverage, make_optimizer,
                             make_train_step, resolve_precision)
 from model.windows import training_windows
@@ -70,7 +71,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--actions", nargs="*", default=None, help="train on these actions only")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this budget")
-    parser.add_argument("--threads", type=int, default=os.cpu_count(), help="CPU threads for PyTorch")
+    parser.add_argument("--threads", type=int, default=os.cpu_count(), help="CPU threads for PyTorch, in all")
+    parser.add_argument("--processes", default="auto",
+                        help="data-parallel processes, --threads shared among them: each takes an equal share of "
+                             "every batch, and their gradients are averaged. auto: 2 on a CPU given 2 or more "
+                             "threads (faster than one process on the 2-core CPUs measured), else 1")
     parser.add_argument("--precision", choices=PRECISION_CHOICES, default="auto",
                         help="auto: bf16 autocast where the CPU or GPU has a bf16 matrix unit, else fp32")
     parser.add_argument("--compile", action=argparse.BooleanOptionalAction, default=False,
@@ -189,8 +194,10 @@ def stop_requests() -> Iterator[list[int]]:
             signal.signal(number, handler)
 
 
-def train(args: argparse.Namespace) -> Path:
-    torch.set_num_threads(max(1, args.threads))
+def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
+    """One process's part of a run; the leader (the only one without data parallelism) validates and saves."""
+    threads = max(1, args.threads // replica.world)
+    torch.set_num_threads(threads)
     torch.manual_seed(args.seed)
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     last_path, best_path, log_path = args.out / "last.pt", args.out / "best.pt", args.out / "log.jsonl"
@@ -242,9 +249,11 @@ def train(args: argparse.Namespace) -> Path:
     steps = torch.arange(length, device=device)
 
     model = MGCN(config).to(device)
+    if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
+        torch.manual_seed(args.seed + replica.rank)
     if initial is not None:
         model.load_state_dict(initial["model"])
-    teacher = ensemble_teacher(args.teacher, config.horizon, device, args.threads) if args.teacher else None
+    teacher = ensemble_teacher(args.teacher, config.horizon, device, threads) if args.teacher else None
     recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
                     mirror_probability=args.mirror, clip=args.clip,
                     teacher_weight=args.teacher_weight if teacher is not None else 0.0)
@@ -252,11 +261,12 @@ def train(args: argparse.Namespace) -> Path:
     precision = resolve_precision(args.precision, device)
     optimizer = make_optimizer(model, args.lr)
     batch_size = min(args.batch_size, len(starts))
+    batch_size -= batch_size % replica.world
     steps_per_epoch = len(starts) // batch_size  # the last partial batch is dropped: one shape to compile
     lr_scale = 1.0
     scheduler = torch.optim.lr_scheduler.LambdaLR(
         optimizer, lambda step: lr_scale * schedule_factor(args.schedule, step, steps_per_epoch, args))
-    average = WeightAverage(model, args.ema) if args.ema else None
+    average = WeightAverage(model, args.ema) if args.ema and replica.leader else None
     generator = torch.Generator(device="cpu").manual_seed(args.seed)
     first_epoch, best_score, elapsed_before = 1, math.inf, 0.0
     if state is not None:
@@ -267,7 +277,8 @@ def train(args: argparse.Namespace) -> Path:
             average.module.load_state_dict(state["model"])
             average.updates = state["averaged_steps"]
         first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
-        torch.set_rng_state(state["rng"])
+        torch.set_rng_state(state.get("rng_ranks", [state["rng"]] * replica.world)[replica.rank]
+                            if replica.world > 1 else state["rng"])
         if "generator" in state:
             generator.set_state(state["generator"])
         lr_scale = state.get("lr_scale", 1.0)
@@ -275,77 +286,94 @@ def train(args: argparse.Namespace) -> Path:
             lr_scale *= args.resume_lr / optimizer.param_groups[0]["lr"]
             for group in optimizer.param_groups:
                 group["lr"] = args.resume_lr
-    step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher)
+    step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher,
+                           replica.average if replica.world > 1 else None)
     evaluated = average.module if average is not None else model
 
     started = time.monotonic()
     budget_s = args.max_minutes * 60 if args.max_minutes else math.inf
     print(f"{len(windows)} training windows of {length} frames, {sum(p.numel() for p in model.parameters())} "
-          f"parameters, device {device}, precision {precision}, compile {'on' if args.compile else 'off'}")
-    with stop_requests() as received:
+          f"parameters, device {device}, precision {precision}, compile {'on' if args.compile else 'off'}, "
+          f"{replica.world} x {threads} threads")
+    with stop_requests() if replica.leader else nullcontext([]) as received:
         for epoch in range(first_epoch, args.epochs + 1):
             model.train()
             order = torch.randperm(len(starts), generator=generator).to(device)
             total, count, stopped_early = 0.0, 0, False
             with tqdm(range(steps_per_epoch), desc=f"epoch {epoch}", unit="batch", leave=False,
-                      mininterval=10) as progress:
+                      mininterval=10, disable=not replica.leader) as progress:
                 for index in progress:
+                    # every process builds and augments the whole batch (one shuffling and augmentation RNG),
+                    # then trains on its share
                     batch = frames[starts[order[index * batch_size:(index + 1) * batch_size]][:, None] + steps]
-                    loss = step(augment(batch, generator))
+                    loss = step(replica.share(augment(batch, generator)))
                     scheduler.step()
                     if average is not None:
                         average.update(model)
                     total, count = total + loss.item() * len(batch), count + len(batch)
                     if index % 50 == 0:
                         progress.set_postfix(loss_mm=f"{total / count:.2f}")
-                    if received or time.monotonic() - started > budget_s:
+                    if replica.any(bool(received) or time.monotonic() - started > budget_s):
                         stopped_early = True
                         break
-            validation = (spec.validation_protocol,)
-            results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
-                               representation=representation)
-            score = validation_score(results, spec.validation_protocol, representation)
-            seconds = elapsed_before + time.monotonic() - started
-            key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
-            record = {"epoch": epoch, "train_loss_" + key.rsplit("_", 1)[1]: total / max(count, 1), key: score,
-                      "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
-                      "lr": optimizer.param_groups[0]["lr"],
-                      "seconds": round(seconds, 1), "complete": not stopped_early}
-            if average is not None:  # what the average gains over the live weights, measured every epoch
-                live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
-                                representation=representation)
-                record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
-                                                                             representation)
-            with log_path.open("a") as log:
-                log.write(json.dumps(record) + "\n")
-            print(json.dumps(record))
-            # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
-            # enough to commit when a run continues in a later session).
-            weights = {
-                "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
-                "epoch": epoch, "seconds": seconds, "precision": precision,
-                "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {args.threads} threads",
-                "args": {k: _plain(v) for k, v in vars(args).items()},
-            }
-            resumable = {
-                **weights, "training_model": model.state_dict() if average is not None else None,
-                "averaged_steps": average.updates if average is not None else 0,
-                "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
-                "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
-            }
-            if score < best_score:
-                best_score = score
-                torch.save({**weights, key: score}, best_path)
-            torch.save(resumable, last_path)
-            if stopped_early or received:
-                why = signal.Signals(received[0]).name if received else f"the {args.max_minutes}-minute budget"
-                print(f"stopped after {why}; resume with --resume")
+            rng_ranks = replica.gather(torch.get_rng_state())
+            if replica.leader:  # the followers wait in the vote below while the leader validates and saves
+                torch.set_num_threads(max(1, args.threads))
+                validation = (spec.validation_protocol,)
+                results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
+                                   representation=representation)
+                score = validation_score(results, spec.validation_protocol, representation)
+                seconds = elapsed_before + time.monotonic() - started
+                key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
+                record = {"epoch": epoch, "train_loss_" + key.rsplit("_", 1)[1]: total / max(count, 1), key: score,
+                          "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
+                          "lr": optimizer.param_groups[0]["lr"],
+                          "seconds": round(seconds, 1), "complete": not stopped_early}
+                if average is not None:  # what the average gains over the live weights, measured every epoch
+                    live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
+                                    representation=representation)
+                    record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
+                                                                                 representation)
+                torch.set_num_threads(threads)
+                with log_path.open("a") as log:
+                    log.write(json.dumps(record) + "\n")
+                print(json.dumps(record))
+                # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
+                # enough to commit when a run continues in a later session).
+                weights = {
+                    "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
+                    "epoch": epoch, "seconds": seconds, "precision": precision,
+                    "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {replica.world} x {threads} threads",
+                    "args": {k: _plain(v) for k, v in vars(args).items()},
+                }
+                resumable = {
+                    **weights, "training_model": model.state_dict() if average is not None else None,
+                    "averaged_steps": average.updates if average is not None else 0,
+                    "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
+                    "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
+                    **({"rng_ranks": rng_ranks} if replica.world > 1 else {}),
+                }
+                if score < best_score:
+                    best_score = score
+                    torch.save({**weights, key: score}, best_path)
+                torch.save(resumable, last_path)
+            if replica.any(stopped_early or bool(received)):
+                if replica.leader:
+                    why = signal.Signals(received[0]).name if received else f"the {args.max_minutes}-minute budget"
+                    print(f"stopped after {why}; resume with --resume")
                 break
     return best_path
 
 
 def main(argv: list[str] | None = None) -> None:
-    train(parse_args(argv))
+    args = parse_args(argv)
+    try:
+        processes = resolve_processes(args.processes, args.threads, "cuda" if torch.cuda.is_available() else "cpu")
+    except ValueError as error:
+        raise SystemExit(f"--processes: {error}") from None
+    if args.batch_size % processes:
+        raise SystemExit(f"--processes {processes} must divide --batch-size {args.batch_size}")
+    run_replicated(train, processes, args)
 
 
 if __name__ == "__main__":

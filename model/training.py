@@ -34,6 +34,8 @@ class Recipe:
 
 
 Teacher = Callable[[torch.Tensor], torch.Tensor]  # observed frames -> forecast future frames, no gradient
+# (parameters, this process's loss) -> the mean loss, each gradient replaced by its mean over data-parallel processes
+GradientAverage = Callable[[list[torch.Tensor], torch.Tensor], torch.Tensor]
 
 
 def cpu_flags() -> set[str]:
@@ -120,11 +122,13 @@ class Augmenter:
 
 def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: Recipe,
                     precision: Precision = "fp32", compile: bool = False,
-                    teacher: Teacher | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+                    teacher: Teacher | None = None,
+                    average_gradients: GradientAverage | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
     """windows (batch, input_frames + horizon, J*3) mm -> the loss after one clipped optimiser step.
 
     With a teacher (distillation), the loss adds `recipe.teacher_weight` times the same loss between the
-    predicted future and the teacher's forecast from the same observed frames.
+    predicted future and the teacher's forecast from the same observed frames. With `average_gradients`
+    (data-parallel training, model.parallel), the gradients are averaged over the processes before the clip.
     """
     observed_frames = model.config.input_frames
     device_type = next(model.parameters()).device.type
@@ -151,6 +155,8 @@ def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: 
         loss = forward(windows, taught)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if average_gradients is not None:
+            loss = average_gradients(parameters, loss)
         torch.nn.utils.clip_grad_norm_(parameters, recipe.clip, foreach=True)
         optimizer.step()
         return loss.detach()

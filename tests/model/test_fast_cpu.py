@@ -81,6 +81,21 @@ def test_node_matmul_under_bf16_autocast_casts_the_matrix_once():
     assert y.dtype == torch.bfloat16 and torch.equal(y, expected)
 
 
+@pytest.mark.parametrize("bias_shape", [(64,), (30, 1)])
+def test_node_matmul_adds_a_bias_in_value_gradient_and_dtype(bias_shape):
+    matrix, x = torch.randn(30, 66), torch.randn(8, 66, 64, requires_grad=True)
+    bias = torch.randn(*bias_shape, requires_grad=True)
+    y = node_matmul(matrix, x, bias)
+    assert y.dtype == torch.float32 and torch.allclose(y, matrix @ x.detach() + bias.detach(), atol=1e-5)
+    y.sum().backward()
+    assert torch.allclose(bias.grad, torch.ones(8, 30, 64).sum(0).sum_to_size(bias_shape), atol=1e-3)
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # a float32 bias promotes the bf16 product, as `+` would
+        mixed = node_matmul(matrix, x.detach(), bias.detach())
+        expected = matrix @ x.detach() + bias.detach()
+    assert mixed.dtype == expected.dtype == torch.float32
+    assert torch.allclose(mixed, expected, atol=0.05 * expected.abs().max().item())
+
+
 def test_node_matmul_exports_as_one_matmul():
     class Conv(torch.nn.Module):
         def __init__(self) -> None:

@@ -123,13 +123,16 @@ def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(
         mgcn_train(common + ["--horizon", "25", "--init", str(source), "--out", str(tmp_path / "other")])
 
 
-def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synthetic_root, tmp_path):
+@pytest.mark.parametrize("processes", [1, 2])
+def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synthetic_root, tmp_path, processes):
+    """With data parallelism the signal reaches the leader only; its stop vote stops the follower at the same batch."""
     import torch
 
     out = tmp_path / "run"
     log_path = out / "log.jsonl"
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
-              "64", "--stride", "10", "--threads", "1", "--data-root", str(synthetic_root), "--out", str(out)]
+              "64", "--stride", "10", "--threads", str(processes), "--processes", str(processes), "--data-root",
+              str(synthetic_root), "--out", str(out)]
     run = subprocess.Popen([sys.executable, "-c", "import sys; from model.train import main; main(sys.argv[1:])",
                             *common, "--epochs", "500"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                            cwd=os.getcwd())
@@ -143,6 +146,9 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     assert "stopped after SIGTERM; resume with --resume" in output
     epochs = [json.loads(line)["epoch"] for line in log_path.read_text().splitlines()]
     assert 1 <= len(epochs) < 500 and epochs == list(range(1, len(epochs) + 1))
-    assert torch.load(out / "last.pt", weights_only=False)["epoch"] == epochs[-1]
-    mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1)])
+    last = torch.load(out / "last.pt", weights_only=False)
+    assert last["epoch"] == epochs[-1] and len(last.get("rng_ranks", [last["rng"]])) == processes
+    assert last["hardware"].endswith(f"{processes} x 1 threads")
+    mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1),
+                "--processes", str(processes)])
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
