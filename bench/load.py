@@ -237,11 +237,17 @@ def flop_ceiling(model: str) -> float:
     """Sessions at 25 fps the GEMM peak allows for this model's FLOPs (the physical limit here)."""
     sys.path.insert(0, str(ROOT))
     from bench.predictor import gemm_peak_gflops
-    from model.info import cost
+    from model.info import network_cost
+    from model.presets import MGCNConfig
     from service.registry import ModelCard
     card_path = ROOT / "service" / "models" / f"{model}.json"
-    card = ModelCard.from_json(card_path.read_text(), card_path)  # passes: mirror-averaged, each window twice
-    flops = cost(card.preset, card.horizon, card.skeleton)["flops"] * card.passes
+    text = card_path.read_text()
+    card = ModelCard.from_json(text, card_path)  # passes: mirror-averaged or an ensemble's members
+    # the networks the card holds: an ensemble's members, or its one network (its own sizes, not its preset's)
+    raw = json.loads(text)
+    configs = [member["config"] for member in raw.get("ensemble", [])] or [raw["config"]]
+    per_pass = np.mean([network_cost(MGCNConfig(**config))["flops"] for config in configs])
+    flops = per_pass * card.passes
     return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
 
 

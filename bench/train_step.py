@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> None:
         runners = [Runner(s, args.horizon) for s in settings_for(preset, args.batches, args.default_batch,
                                                                   args.threads)]
         parallel = parallel_settings(preset, args.default_batch, args.threads, args.processes)
-        followers, commands = [], None
+        commands = None
         if parallel:  # one follower process serves every data-parallel setting (world 2 only)
             if {s.processes for s in parallel} != {2}:
                 raise SystemExit("--processes: this benchmark runs 1 or 2 processes")
@@ -186,8 +186,8 @@ def main(argv: list[str] | None = None) -> None:
                          "vs_reference": rate / base_rate})
         if commands is not None:
             commands.send(None)
-            for follower in followers:
-                follower.join(timeout=60)
+            if followers.join():
+                raise SystemExit("the data-parallel follower failed")
             replica.close()
         del runners
 

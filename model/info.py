@@ -7,15 +7,20 @@ import argparse
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from model import build_model
-from model.presets import PRESETS
+from model.mgcn import MGCN
+from model.presets import PRESETS, MGCNConfig, make_config
 from model.skeleton import get_skeleton
 
 
 def cost(preset: str, horizon: int, skeleton: str = "h36m") -> dict[str, float]:
     """Parameters and FLOPs (2 per multiply-add) of one batch-1 prediction, counted by PyTorch."""
-    network = build_model(preset, horizon=horizon, skeleton=skeleton).eval()
-    observed = torch.zeros(1, network.config.input_frames, 3 * get_skeleton(skeleton).num_used)
+    return network_cost(make_config(preset, horizon=horizon, skeleton=skeleton))
+
+
+def network_cost(config: MGCNConfig) -> dict[str, float]:
+    """cost() of any configuration, e.g. a model card's (which may override its preset's sizes)."""
+    network = MGCN(config).eval()
+    observed = torch.zeros(1, config.input_frames, 3 * get_skeleton(config.skeleton).num_used)
     with torch.no_grad(), FlopCounterMode(display=False) as counter:
         network(observed)
     return {"parameters": sum(p.numel() for p in network.parameters()), "flops": counter.get_total_flops()}
