@@ -1,7 +1,7 @@
 // The demo page: plays a clip over WS /v1/stream and draws now, predicted and true future.
 "use strict";
 
-const demoStats = { connected: false, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0, error: null };
+const demoStats = { connected: false, model: null, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0, error: null };
 const COVERAGE = 0.9;  // the halo around each predicted joint holds its true position with this probability
 window.demoStats = demoStats;
 
@@ -29,7 +29,10 @@ function pickModelFor(c) {
   if (!c || !models.length) return;
   const joints = c.frames[0].length;
   const fitting = models.filter((m) => m.skeleton.joint_names.length === joints);
-  const best = fitting.find((m) => Math.max(...m.horizons) >= 25) || fitting[0];
+  // one pass a window, as the service's defaults: ensembles and mirrored models are there to be picked by hand
+  const onePass = fitting.filter((m) => m.passes === 1);
+  const pool = onePass.length ? onePass : fitting;
+  const best = pool.find((m) => Math.max(...m.horizons) >= 25) || pool[0];
   if (best) $("model").value = best.name;
 }
 
@@ -115,6 +118,7 @@ function play() {
     const message = JSON.parse(event.data);
     if (message.type === "ready") {
       demoStats.connected = true;
+      demoStats.model = modelName;
       setStatus("streaming");
       timer = setInterval(() => {
         if (frame >= clip.frames.length) { clearInterval(timer); timer = null; setStatus("done"); return; }

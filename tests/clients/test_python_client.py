@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mgcn_client import AsyncMotionClient, InvalidRequest, MotionClient, NotFound, StreamClosed, Unauthorized
-from mgcn_client.replay import main as replay
+from mgcn_client.replay import default_model, main as replay
 from service.app import WEB_DIR
 from tests.conftest import walking_poses
 
@@ -163,6 +163,18 @@ def test_streams_end_once_the_last_due_prediction_is_in(start_server):
     assert seqs[-1] == 19 and took < 10  # poses 9, 14 and 19 are due; pose 21 is not: no 30 s wait
     started = time.perf_counter()
     assert asyncio.run(async_stream())[-1] == 19 and time.perf_counter() - started < 10
+
+
+def test_replay_chooses_the_one_pass_position_model_of_the_shortest_serving_horizon(start_server):
+    _, base, _ = start_server()
+    with MotionClient(base) as client:
+        models = client.models()
+    names = {m["name"] for m in models}
+    assert {"h36m-ensemble-t10", "cmu-ensemble-t10", "cmu-ensemble-t25", "h36m-small-expmap-t10"} <= names
+    assert default_model(models, "h36m", 10) == "h36m-small-t10"  # not the ensemble, nor the angle model
+    assert default_model(models, "cmu", 10) == "cmu-small-t10"
+    assert default_model(models, "cmu", 25) == "cmu-small-t25"
+    assert default_model(models, "cmu", 50) is None
 
 
 def test_replay_takes_the_demo_clip_and_infers_the_skeleton(start_server, tmp_path, capsys):

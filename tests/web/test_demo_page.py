@@ -88,6 +88,7 @@ def test_demo_page_connects_predicts_and_draws(start_server, browser, tmp_path):
     stats, png = asyncio.run(drive())
     assert stats.get("error") is None, stats
     assert stats["connected"] and stats["predictions"] >= 20 and stats["drawn"] >= 20
+    assert stats["model"] == "cmu-small-t25"  # the CMU clip's one-pass 25-frame model, not an ensemble
     assert stats["halos"] >= 10  # the radii at 0.9 drawn around the predicted joints
     assert 0 < stats["mpjpeMm"] < 300 and stats["latencyMs"] < 1000
     image = Image.open(io.BytesIO(png)).convert("RGB")

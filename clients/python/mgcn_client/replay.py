@@ -96,6 +96,15 @@ def progress(done: int, total: int) -> None:
     sys.stderr.flush()
 
 
+def default_model(models: list[dict], dataset: str, horizon: int) -> str | None:
+    """The model the service would choose for this dataset: one pass a window (not an ensemble or a mirrored
+    model), positions, and the shortest own horizon that serves `horizon`; None if there is none."""
+    candidates = [m for m in models if m["dataset"] == dataset and horizon in m["horizons"]
+                  and m["representation"] == "positions"]
+    chosen = min(candidates, key=lambda m: (m["passes"], max(m["horizons"]), m["name"]), default=None)
+    return chosen["name"] if chosen else None
+
+
 def main(argv: list[str] | None = None) -> None:
     try:
         _replay(argv)
@@ -123,8 +132,7 @@ def _replay(argv: list[str] | None) -> None:
         models = {m["name"]: m for m in client.models()}
         positions = read_positions(args.recording)
         dataset = args.dataset or guess_dataset(args.recording, positions) or "h36m"
-        model_name = args.model or next((m["name"] for m in models.values()
-                                         if args.horizon in m["horizons"] and m["dataset"] == dataset), None)
+        model_name = args.model or default_model(list(models.values()), dataset, args.horizon)
         if model_name not in models:
             sys.exit(f"mgcn-replay: no {dataset} model for horizon {args.horizon}; models: {sorted(models)}")
         card = models[model_name]
