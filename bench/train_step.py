@@ -109,7 +109,7 @@ class Runner:
             optimizer = torch.optim.Adam(self.model.parameters(), lr=5e-4)
         self.step = make_train_step(self.model, optimizer, Recipe(velocity_weight=0.0 if ref else 0.5),
                                     setting.precision, setting.compile,
-                                    average_gradients=replica.average if replica.world > 1 else None)
+                                    average_gradients=replica.average)
         frames = self.model.config.sequence_frames
         generator = torch.Generator().manual_seed(1)
         base = torch.randn(setting.batch, 1, 66, generator=generator) * 300

@@ -2,8 +2,8 @@
 every batch, and one gloo all-reduce averages the gradients, so every process takes the same optimiser step
 from the same weights.
 
-Why processes and not threads: on the 2-core CPUs measured here two one-thread processes train about a fifth
-more windows/s than one two-thread process (docs/training.md). Much of a `small` step runs on one thread
+Why processes and not threads: on the 2-core Xeon measured here two one-thread processes trained 11-12% more
+windows/s than one two-thread process (docs/training.md). Much of a `small` step runs on one thread
 whatever torch's thread count: numpy's tanh and dropout masks, Python's dispatch of a few thousand small ops,
 and ops too small to split.
 """
@@ -56,10 +56,8 @@ class Replica:
         flat = torch.cat([g.reshape(-1) for g in gradients] + [loss.detach().float().reshape(1)])
         distributed.all_reduce(flat)
         flat /= self.world
-        offset = 0
-        for parameter, gradient in zip(parameters, gradients):
-            parameter.grad = flat[offset:offset + gradient.numel()].view_as(gradient).to(gradient.dtype)
-            offset += gradient.numel()
+        for parameter, gradient, mean in zip(parameters, gradients, flat[:-1].split([g.numel() for g in gradients])):
+            parameter.grad = mean.view_as(gradient).to(gradient.dtype)
         return flat[-1]
 
     def any(self, flag: bool) -> bool:

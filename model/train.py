@@ -277,8 +277,9 @@ def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
             average.module.load_state_dict(state["model"])
             average.updates = state["averaged_steps"]
         first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
-        torch.set_rng_state(state.get("rng_ranks", [state["rng"]] * replica.world)[replica.rank]
-                            if replica.world > 1 else state["rng"])
+        saved_rng = state.get("rng_ranks", [state["rng"]])  # a process the run did not have keeps its fresh seed
+        if replica.rank < len(saved_rng):
+            torch.set_rng_state(saved_rng[replica.rank])
         if "generator" in state:
             generator.set_state(state["generator"])
         lr_scale = state.get("lr_scale", 1.0)
@@ -286,8 +287,7 @@ def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
             lr_scale *= args.resume_lr / optimizer.param_groups[0]["lr"]
             for group in optimizer.param_groups:
                 group["lr"] = args.resume_lr
-    step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher,
-                           replica.average if replica.world > 1 else None)
+    step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher, replica.average)
     evaluated = average.module if average is not None else model
 
     started = time.monotonic()
@@ -351,7 +351,7 @@ def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
                     "averaged_steps": average.updates if average is not None else 0,
                     "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
                     "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
-                    **({"rng_ranks": rng_ranks} if replica.world > 1 else {}),
+                    "rng_ranks": rng_ranks,
                 }
                 if score < best_score:
                     best_score = score

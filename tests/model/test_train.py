@@ -147,7 +147,7 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     epochs = [json.loads(line)["epoch"] for line in log_path.read_text().splitlines()]
     assert 1 <= len(epochs) < 500 and epochs == list(range(1, len(epochs) + 1))
     last = torch.load(out / "last.pt", weights_only=False)
-    assert last["epoch"] == epochs[-1] and len(last.get("rng_ranks", [last["rng"]])) == processes
+    assert last["epoch"] == epochs[-1] and len(last["rng_ranks"]) == processes
     assert last["hardware"].endswith(f"{processes} x 1 threads")
     mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1),
                 "--processes", str(processes)])
