@@ -152,3 +152,27 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     mgcn_train(["--resume", "--out", str(out), "--data-root", str(synthetic_root), "--epochs", str(epochs[-1] + 1),
                 "--processes", str(processes)])
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
+
+
+def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_stopped(synthetic_root, tmp_path):
+    """The stopped run's weights, averaged weights and epoch loss end equal to those of a run that went straight
+    through: the rest of the epoch is trained in the same shuffled order, with the same RNG."""
+    import torch
+
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "32", "--stride", "10", "--threads", "1", "--epochs", "1", "--ema", "0.9", "--mirror", "0.5",
+              "--data-root", str(synthetic_root)]
+    mgcn_train(common + ["--out", str(tmp_path / "straight")])
+    stopped = tmp_path / "stopped"
+    mgcn_train(common + ["--out", str(stopped), "--max-minutes", "1e-9"])  # the budget ends after the first batch
+    halfway = torch.load(stopped / "last.pt", weights_only=False)
+    assert halfway["epoch"] == 1 and halfway["next_batch"] == 1
+    mgcn_train(["--resume", "--out", str(stopped), "--threads", "1", "--data-root", str(synthetic_root)])
+    straight, resumed = (torch.load(tmp_path / run / "last.pt", weights_only=False) for run in ("straight", "stopped"))
+    assert "next_batch" not in resumed
+    for part in ("model", "training_model"):
+        assert all(torch.equal(straight[part][name], resumed[part][name]) for name in straight[part])
+    logs = [[json.loads(line) for line in (tmp_path / run / "log.jsonl").read_text().splitlines()]
+            for run in ("straight", "stopped")]
+    assert [r["complete"] for r in logs[1]] == [False, True] and logs[1][-1]["epoch"] == 1
+    assert logs[1][-1]["train_loss_mm"] == pytest.approx(logs[0][-1]["train_loss_mm"], rel=1e-9)
