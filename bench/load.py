@@ -241,10 +241,9 @@ def flop_ceiling(model: str) -> float:
     from model.presets import MGCNConfig
     from service.registry import ModelCard
     card_path = ROOT / "service" / "models" / f"{model}.json"
-    text = card_path.read_text()
-    card = ModelCard.from_json(text, card_path)  # passes: mirror-averaged or an ensemble's members
+    raw = json.loads(card_path.read_text())
+    card = ModelCard.from_dict(raw, card_path)  # passes: mirror-averaged or an ensemble's members
     # the networks the card holds: an ensemble's members, or its one network (its own sizes, not its preset's)
-    raw = json.loads(text)
     configs = [member["config"] for member in raw.get("ensemble", [])] or [raw["config"]]
     per_pass = np.mean([network_cost(MGCNConfig(**config))["flops"] for config in configs])
     flops = per_pass * card.passes

@@ -8,8 +8,8 @@ when windows are exchangeable.
 
 from __future__ import annotations
 
-import json
 import math
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -158,7 +158,7 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
     from service.frames import PoseFormat, from_model_frame, to_model_frame
     from service.registry import ModelCard
 
-    service_card = ModelCard.from_json(json.dumps(card), "calibration")
+    service_card = ModelCard.from_dict(card, Path("calibration"))
     fmt = PoseFormat(layout=FULL_LAYOUT[card["skeleton"]["name"]], frame="world")
     measured = {}
     for subaction, windows in windows_of(world_sequences, horizon, stride, slice(None)).items():

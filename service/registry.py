@@ -87,6 +87,14 @@ class ModelCard:
     def from_json(cls, text: str, source: Path) -> "ModelCard":
         try:
             card = json.loads(text)
+        except ValueError as error:
+            raise ModelLoadError(f"{source}: invalid model card: {error}") from None
+        return cls.from_dict(card, source)
+
+    @classmethod
+    def from_dict(cls, card: dict, source: Path) -> "ModelCard":
+        """A card from its parsed JSON (for a caller that also reads fields the service does not keep)."""
+        try:
             if card.get("format") != CARD_FORMAT:
                 raise ValueError(f"card format {card.get('format')!r}, expected {CARD_FORMAT!r}")
             skeleton = card["skeleton"]
