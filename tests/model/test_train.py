@@ -176,3 +176,19 @@ def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_sto
             for run in ("straight", "stopped")]
     assert [r["complete"] for r in logs[1]] == [False, True] and logs[1][-1]["epoch"] == 1
     assert logs[1][-1]["train_loss_mm"] == pytest.approx(logs[0][-1]["train_loss_mm"], rel=1e-9)
+
+
+def test_a_stopped_epoch_starts_over_when_the_training_set_changed_before_the_resume(synthetic_root, tmp_path,
+                                                                                     capsys):
+    import torch
+
+    out = tmp_path / "run"
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "32", "--stride", "10", "--threads", "1", "--epochs", "1", "--data-root", str(synthetic_root)]
+    mgcn_train(common + ["--out", str(out), "--max-minutes", "1e-9"])
+    assert torch.load(out / "last.pt", weights_only=False)["next_batch"] == 1
+    (synthetic_root / "h36m" / "S1" / "walking_2.txt.gz").unlink()  # a file gone from the shared data
+    mgcn_train(["--resume", "--out", str(out), "--threads", "1", "--data-root", str(synthetic_root)])
+    assert "the epoch starts over" in capsys.readouterr().out
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [(r["epoch"], r["complete"]) for r in log] == [(1, False), (1, True)]
