@@ -202,8 +202,9 @@ def _network(args: argparse.Namespace) -> tuple[MGCNConfig, str, dict | None, di
     if args.resume and last_path.exists():
         config, state = read_checkpoint(last_path)
         restore_recipe(args, state["args"])
-        print(f"resuming {last_path} after epoch {state['epoch']}"
-              + (f", batch {state['next_batch']}" if state.get("next_batch") else ""))
+        where = (f"in epoch {state['epoch']} after its batch {state['next_batch']}" if state.get("next_batch")
+                 else f"after epoch {state['epoch']}")
+        print(f"resuming {last_path} {where}")
         return config, state.get("preset", args.preset), state, None
     args.epochs = args.epochs or DEFAULT_EPOCHS
     spec = get_dataset(args.dataset)

@@ -154,7 +154,8 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
 
 
-def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_stopped(synthetic_root, tmp_path):
+def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_stopped(synthetic_root, tmp_path,
+                                                                                    capsys):
     """The stopped run's weights, averaged weights and epoch loss end equal to those of a run that went straight
     through: the rest of the epoch is trained in the same shuffled order, with the same RNG."""
     import torch
@@ -168,6 +169,7 @@ def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_sto
     halfway = torch.load(stopped / "last.pt", weights_only=False)
     assert halfway["epoch"] == 1 and halfway["next_batch"] == 1
     mgcn_train(["--resume", "--out", str(stopped), "--threads", "1", "--data-root", str(synthetic_root)])
+    assert "in epoch 1 after its batch 1" in capsys.readouterr().out
     straight, resumed = (torch.load(tmp_path / run / "last.pt", weights_only=False) for run in ("straight", "stopped"))
     assert "next_batch" not in resumed
     for part in ("model", "training_model"):
