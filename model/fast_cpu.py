@@ -22,8 +22,8 @@ def _capturing() -> bool:
     return torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling() or torch.jit.is_tracing()
 
 
-def _numpy_can_run(x: torch.Tensor) -> bool:
-    return x.device.type == "cpu" and x.dtype == torch.float32 and not _capturing()
+def _numpy_can_run(x: torch.Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
+    return x.device.type == "cpu" and x.dtype in dtypes and not _capturing()
 
 
 class _NumpyTanh(torch.autograd.Function):
@@ -48,7 +48,8 @@ class Dropout(nn.Module):
     """Inverted dropout: zeroes each element with probability `p` (rounded to a multiple of 1/65536) and
     scales the rest by 1 / (1 - p) in training mode; the identity in eval mode, so an exported graph has no
     trace of it. Each CPU mask's seed is drawn from torch's generator, so the torch RNG state that a
-    checkpoint holds still fixes the masks of a resumed run."""
+    checkpoint holds still fixes the masks of a resumed run. A bf16 input (a graph convolution's output under
+    autocast) gets the same mask in bf16."""
 
     def __init__(self, p: float) -> None:
         super().__init__()
@@ -64,9 +65,9 @@ class Dropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.dropped_words == 0:
             return x
-        if not _numpy_can_run(x):
+        if not _numpy_can_run(x, (torch.float32, torch.bfloat16)):
             return functional.dropout(x, self.p, training=True)
-        return x * self.mask(x.shape)
+        return x * self.mask(x.shape).to(x.dtype)
 
     def mask(self, shape: torch.Size) -> torch.Tensor:
         """0 or 1 / (1 - p) per element, float32, from a seed that torch's generator draws."""
@@ -86,9 +87,11 @@ def node_matmul(matrix: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None
     into a copy and the result back into another, and backward copies twice more. Those copies were about
     a fifth of a `small` training step (docs/training.md). The matrix is cast before it is broadcast, so
     autocast casts M x K values, not batch x M x K. A bias goes into `baddbmm`, which saves a pass over the
-    result (under bf16 autocast a separate add of a float32 bias was a slow mixed-dtype pass); the result has
-    the dtype that `matrix @ x + bias` would have. Graph capture keeps the plain ops, which export as one
-    MatMul and one Add.
+    result. The result keeps the product's dtype, bf16 under autocast (as autocast's own baddbmm would), so
+    the batch norm, tanh and dropout after a graph convolution run in bf16 too: casting every activation to
+    float32 and back cost 9-13% of a training step on the Xeon measured, and validation at equal steps did not
+    move beyond seed noise (docs/training.md). Graph capture keeps the plain ops, which export as one MatMul
+    and one Add.
     """
     if x.device.type != "cpu" or _capturing():
         product = matrix @ x
@@ -96,4 +99,4 @@ def node_matmul(matrix: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None
     broadcast = matrix.to(x.dtype).expand(x.shape[0], -1, -1)
     if bias is None:
         return torch.bmm(broadcast, x)
-    return torch.baddbmm(bias.to(x.dtype), broadcast, x).to(torch.promote_types(x.dtype, bias.dtype))
+    return torch.baddbmm(bias.to(x.dtype), broadcast, x)

@@ -46,6 +46,16 @@ def test_the_mask_follows_torchs_seed_and_differs_between_calls():
     assert torch.equal(dropout(x), first) and not torch.equal(first, second)
 
 
+def test_a_bf16_input_gets_the_same_numpy_mask_in_bf16():
+    dropout = Dropout(0.3).train()
+    x = torch.ones(64, 30, 16)
+    torch.manual_seed(7)
+    single = dropout(x)
+    torch.manual_seed(7)
+    half = dropout(x.bfloat16())
+    assert half.dtype == torch.bfloat16 and torch.equal(half.float(), single.bfloat16().float())
+
+
 def test_the_gradient_is_the_mask():
     dropout = Dropout(0.5).train()
     x = torch.ones(8, 15, 16, requires_grad=True)
@@ -89,11 +99,11 @@ def test_node_matmul_adds_a_bias_in_value_gradient_and_dtype(bias_shape):
     assert y.dtype == torch.float32 and torch.allclose(y, matrix @ x.detach() + bias.detach(), atol=1e-5)
     y.sum().backward()
     assert torch.allclose(bias.grad, torch.ones(8, 30, 64).sum(0).sum_to_size(bias_shape), atol=1e-3)
-    with torch.autocast("cpu", dtype=torch.bfloat16):  # a float32 bias promotes the bf16 product, as `+` would
+    with torch.autocast("cpu", dtype=torch.bfloat16):  # the product's dtype, as autocast's baddbmm gives
         mixed = node_matmul(matrix, x.detach(), bias.detach())
         expected = matrix @ x.detach() + bias.detach()
-    assert mixed.dtype == expected.dtype == torch.float32
-    assert torch.allclose(mixed, expected, atol=0.05 * expected.abs().max().item())
+    assert mixed.dtype == torch.bfloat16
+    assert torch.allclose(mixed.float(), expected, atol=0.05 * expected.abs().max().item())
 
 
 def test_node_matmul_exports_as_one_matmul():
