@@ -29,7 +29,9 @@ def _numpy_can_run(x: torch.Tensor, dtypes: tuple[torch.dtype, ...] = (torch.flo
 class _NumpyTanh(torch.autograd.Function):
     @staticmethod
     def forward(ctx, x: torch.Tensor) -> torch.Tensor:
-        y = torch.from_numpy(np.tanh(x.detach().contiguous().numpy()))
+        # numpy has no bf16: a bf16 input is computed in float32 and rounded back, which on the Xeon measured
+        # took less than half of torch's own bf16 tanh
+        y = torch.from_numpy(np.tanh(x.detach().float().contiguous().numpy())).to(x.dtype)
         ctx.save_for_backward(y)
         return y
 
@@ -40,8 +42,8 @@ class _NumpyTanh(torch.autograd.Function):
 
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
-    """torch.tanh, computed by numpy on CPU float32 tensors (same values to a few ulp, same gradient)."""
-    return _NumpyTanh.apply(x) if _numpy_can_run(x) else torch.tanh(x)
+    """torch.tanh, computed by numpy on CPU float32 and bf16 tensors (same values to a few ulp, same gradient)."""
+    return _NumpyTanh.apply(x) if _numpy_can_run(x, (torch.float32, torch.bfloat16)) else torch.tanh(x)
 
 
 class Dropout(nn.Module):

@@ -21,6 +21,16 @@ def test_tanh_matches_torch_in_value_and_gradient():
     assert torch.allclose(x.grad, grad * (1 - torch.tanh(x.detach()) ** 2), atol=1e-6, rtol=0)
 
 
+def test_tanh_of_bf16_is_the_rounded_float32_tanh_with_torchs_gradient():
+    x = (torch.randn(64, 66, 16) * 3).bfloat16().requires_grad_()
+    y = tanh(x)
+    assert y.dtype == torch.bfloat16 and torch.equal(y, torch.tanh(x.detach().float()).bfloat16())
+    grad = torch.randn_like(y)
+    y.backward(grad)
+    assert x.grad.dtype == torch.bfloat16
+    assert torch.equal(x.grad, torch.ops.aten.tanh_backward(grad, y.detach()))
+
+
 def test_tanh_leaves_other_dtypes_to_torch():
     x = torch.randn(8, 4, dtype=torch.float64)
     assert torch.equal(tanh(x), torch.tanh(x))
