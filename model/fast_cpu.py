@@ -3,8 +3,9 @@ masks), and a node-axis matmul without the copies torch's own makes.
 
 On this project's CPUs torch's float32 tanh took about 10x numpy's, and its Bernoulli sampling (one
 Mersenne-Twister draw per element, one thread) about 5x these masks; together they were over a third of a
-`small` training step (docs/training.md). Both fall back to torch where numpy cannot stand in: other
-devices and dtypes, and graph capture (ONNX export, torch.compile), which must see torch's own ops.
+`small` training step (docs/training.md). Both take CPU float32 and bf16 tensors (bf16 through float32),
+and fall back to torch where numpy cannot stand in: other devices and dtypes, and graph capture (ONNX export,
+torch.compile), which must see torch's own ops.
 """
 
 from __future__ import annotations
