@@ -23,8 +23,11 @@ def _capturing() -> bool:
     return torch.onnx.is_in_onnx_export() or torch.compiler.is_compiling() or torch.jit.is_tracing()
 
 
-def _numpy_can_run(x: torch.Tensor, dtypes: tuple[torch.dtype, ...] = (torch.float32,)) -> bool:
-    return x.device.type == "cpu" and x.dtype in dtypes and not _capturing()
+NUMPY_DTYPES = (torch.float32, torch.bfloat16)  # numpy computes bf16 through float32
+
+
+def _numpy_can_run(x: torch.Tensor) -> bool:
+    return x.device.type == "cpu" and x.dtype in NUMPY_DTYPES and not _capturing()
 
 
 class _NumpyTanh(torch.autograd.Function):
@@ -44,7 +47,7 @@ class _NumpyTanh(torch.autograd.Function):
 
 def tanh(x: torch.Tensor) -> torch.Tensor:
     """torch.tanh, computed by numpy on CPU float32 and bf16 tensors (same values to a few ulp, same gradient)."""
-    return _NumpyTanh.apply(x) if _numpy_can_run(x, (torch.float32, torch.bfloat16)) else torch.tanh(x)
+    return _NumpyTanh.apply(x) if _numpy_can_run(x) else torch.tanh(x)
 
 
 class Dropout(nn.Module):
@@ -68,7 +71,7 @@ class Dropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or self.dropped_words == 0:
             return x
-        if not _numpy_can_run(x, (torch.float32, torch.bfloat16)):
+        if not _numpy_can_run(x):
             return functional.dropout(x, self.p, training=True)
         return x * self.mask(x.shape).to(x.dtype)
 

@@ -256,18 +256,17 @@ class EpochProgress:
                 "epoch_loss": [self.loss_total, self.windows]}
 
 
-def _resumed_progress(state: dict | None, windows: int, generator: torch.Generator,
-                      device: torch.device) -> EpochProgress | None:
+def _resumed_progress(state: dict | None, windows: int, device: torch.device) -> EpochProgress | None:
     """The epoch a checkpoint stopped inside, if it did (checkpoints from before mid-epoch resumes have none).
     If the training set no longer has that epoch's number of windows (the data changed on disk), its order
-    is void and the epoch starts over."""
+    is void: None, and the caller starts that epoch over."""
     if state is None or not state.get("next_batch"):
         return None
     order = state["order"]
     if len(order) != windows:
         print(f"the training set now has {windows} windows, not the {len(order)} of stopped epoch {state['epoch']}: "
               "the epoch starts over")
-        return EpochProgress(state["epoch"], torch.randperm(windows, generator=generator).to(device))
+        return None
     loss_total, seen = state["epoch_loss"]
     return EpochProgress(state["epoch"], order.to(device=device, dtype=torch.int64), state["next_batch"],
                          loss_total, seen)
@@ -344,9 +343,9 @@ def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
     if state is not None:
         lr_scale = _restore(state, args, replica, model, optimizer, scheduler, average, generator)
         first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
-    progress = _resumed_progress(state, len(starts), generator, device)
-    if progress is not None:
-        first_epoch = progress.epoch
+    progress = _resumed_progress(state, len(starts), device)
+    if state is not None and state.get("next_batch"):
+        first_epoch = state["epoch"]  # the stopped epoch goes on (or starts over, without its order)
     step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher, replica.average)
     evaluated = average.module if average is not None else model
 
