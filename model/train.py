@@ -10,13 +10,14 @@ import os
 import platform
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from model.checkpoint import read_checkpoint, torch_predictor
@@ -195,29 +196,33 @@ def stop_requests() -> Iterator[list[int]]:
             signal.signal(number, handler)
 
 
-def _network(args: argparse.Namespace) -> tuple[MGCNConfig, str, dict | None, dict | None]:
-    """The run's network and preset, with the checkpoint it resumes (the third item) or fine-tunes from (the
-    fourth). Resuming sets the recipe's arguments to the run's own first, the dataset included."""
+def _resumed_run(args: argparse.Namespace) -> tuple[MGCNConfig, dict] | None:
+    """The network and last.pt of the run being resumed, with the recipe's arguments set to the run's own (the
+    dataset included); None for a run that starts here."""
     last_path = args.out / "last.pt"
-    if args.resume and last_path.exists():
-        config, state = read_checkpoint(last_path)
-        restore_recipe(args, state["args"])
-        where = (f"in epoch {state['epoch']} after its batch {state['next_batch']}" if state.get("next_batch")
-                 else f"after epoch {state['epoch']}")
-        print(f"resuming {last_path} {where}")
-        return config, state.get("preset", args.preset), state, None
-    args.epochs = args.epochs or DEFAULT_EPOCHS
-    spec = get_dataset(args.dataset)
+    if not (args.resume and last_path.exists()):
+        args.epochs = args.epochs or DEFAULT_EPOCHS
+        return None
+    config, state = read_checkpoint(last_path)
+    restore_recipe(args, state["args"])
+    where = (f"in epoch {state['epoch']} after its batch {state['next_batch']}" if state.get("next_batch")
+             else f"after epoch {state['epoch']}")
+    print(f"resuming {last_path} {where}")
+    return config, state
+
+
+def _network(args: argparse.Namespace, spec: DatasetSpec) -> tuple[MGCNConfig, str, dict | None]:
+    """A new run's network and preset, with the checkpoint it fine-tunes from (--init), if any."""
     if args.init is not None:  # fine-tuning: the checkpoint's network and weights, a fresh optimiser
         config, initial = read_checkpoint(args.init)
         if args.override or config.horizon != args.horizon or initial["dataset"] != spec.name:
             raise SystemExit(f"--init {args.init} fixes the network ({initial['dataset']}, horizon "
                              f"{config.horizon}); give its --dataset and --horizon and no --override")
-        return config, initial.get("preset", args.preset), None, initial
+        return config, initial.get("preset", args.preset), initial
     overrides = dict(_parse_override(o) for o in args.override)
     config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon,
                          representation=args.representation, **overrides)
-    return config, args.preset, None, None
+    return config, args.preset, None
 
 
 def _sequences(args: argparse.Namespace, spec: DatasetSpec, representation: str) -> tuple[list, list]:
@@ -296,142 +301,200 @@ def _restore(state: dict, args: argparse.Namespace, replica: Replica, model: MGC
     return lr_scale
 
 
-def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
-    """One process's part of a run; the leader (the only one without data parallelism) validates and saves."""
-    threads = max(1, args.threads // replica.world)
-    torch.set_num_threads(threads)
-    torch.manual_seed(args.seed)
-    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    last_path, best_path, log_path = args.out / "last.pt", args.out / "best.pt", args.out / "log.jsonl"
-    config, preset, state, initial = _network(args)
-    spec = get_dataset(args.dataset)
-    representation = config.representation
-    if representation == "expmap" and args.mirror:
-        raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
-    train_sequences, val_sequences = _sequences(args, spec, representation)
-    args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
-    if state is None:
-        log_path.unlink(missing_ok=True)
-    frames, offsets = _stack_nodes(train_sequences, scorer(spec, representation))
-    frames = frames.to(device)
-    length = config.sequence_frames
-    windows = training_windows(train_sequences, length, args.stride)
-    starts = torch.tensor([offsets[i] + s for i, s in windows], device=device)
-    steps = torch.arange(length, device=device)
+@dataclass
+class TrainingWindows:
+    """Every training window as a start row into one (frames, nodes) tensor, so a batch is one gather."""
 
-    model = MGCN(config).to(device)
-    if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
-        torch.manual_seed(args.seed + replica.rank)
-    if initial is not None:
-        model.load_state_dict(initial["model"])
-    teacher = ensemble_teacher(args.teacher, config.horizon, device, threads) if args.teacher else None
-    recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
-                    mirror_probability=args.mirror, clip=args.clip,
-                    teacher_weight=args.teacher_weight if teacher is not None else 0.0)
-    augment = Augmenter(spec.skeleton, recipe, device)
-    precision = resolve_precision(args.precision, device)
-    optimizer = make_optimizer(model, args.lr)
-    batch_size = min(args.batch_size, len(starts))
-    batch_size -= batch_size % replica.world
-    steps_per_epoch = len(starts) // batch_size  # the last partial batch is dropped: one shape to compile
-    lr_scale = 1.0
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda step: lr_scale * schedule_factor(args.schedule, step, steps_per_epoch, args))
-    average = WeightAverage(model, args.ema) if args.ema and replica.leader else None
-    generator = torch.Generator(device="cpu").manual_seed(args.seed)
-    first_epoch, best_score, elapsed_before = 1, math.inf, 0.0
-    if state is not None:
-        lr_scale = _restore(state, args, replica, model, optimizer, scheduler, average, generator)
-        first_epoch, best_score, elapsed_before = state["epoch"] + 1, state["best_score"], state["seconds"]
-    progress = _resumed_progress(state, len(starts), device)
-    if state is not None and state.get("next_batch"):
-        first_epoch = state["epoch"]  # the stopped epoch goes on (or starts over, without its order)
-    step = make_train_step(model, optimizer, recipe, precision, args.compile, teacher, replica.average)
-    evaluated = average.module if average is not None else model
+    frames: torch.Tensor
+    starts: torch.Tensor
+    steps: torch.Tensor  # 0 .. window length - 1
 
-    def validate_and_save(progress: EpochProgress, rng_ranks: list[torch.Tensor]) -> None:
-        nonlocal best_score
-        torch.set_num_threads(max(1, args.threads))
-        validation = (spec.validation_protocol,)
-        results = evaluate(torch_predictor(evaluated, device), spec, val_sequences, config.horizon, validation,
-                           representation=representation)
-        score = validation_score(results, spec.validation_protocol, representation)
-        seconds = elapsed_before + time.monotonic() - started
-        key = "val_mpjpe_mm" if representation == "positions" else "val_mae_rad"
+    @classmethod
+    def build(cls, sequences: list, measure: Scorer, length: int, stride: int, device: torch.device
+              ) -> "TrainingWindows":
+        frames, offsets = _stack_nodes(sequences, measure)
+        starts = [offsets[i] + s for i, s in training_windows(sequences, length, stride)]
+        return cls(frames.to(device), torch.tensor(starts, device=device), torch.arange(length, device=device))
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def batch(self, indices: torch.Tensor) -> torch.Tensor:
+        """(len(indices), length, nodes)."""
+        return self.frames[self.starts[indices][:, None] + self.steps]
+
+
+class Run:
+    """One process's part of a run: the network, its optimiser, schedule, average and RNG, and the epoch loop.
+    The leader (the only process without data parallelism) validates and saves."""
+
+    def __init__(self, args: argparse.Namespace, replica: Replica) -> None:
+        self.args, self.replica = args, replica
+        self.threads = max(1, args.threads // replica.world)
+        torch.set_num_threads(self.threads)
+        torch.manual_seed(args.seed)
+        self.device = device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        self.last_path, self.best_path = args.out / "last.pt", args.out / "best.pt"
+        self.log_path = args.out / "log.jsonl"
+        resumed = _resumed_run(args)
+        self.spec = spec = get_dataset(args.dataset)
+        if resumed is not None:
+            self.config, state = resumed
+            self.preset, initial = state.get("preset", args.preset), None
+        else:
+            state = None
+            self.config, self.preset, initial = _network(args, spec)
+        self.representation = representation = self.config.representation
+        if representation == "expmap" and args.mirror:
+            raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
+        train_sequences, self.val_sequences = _sequences(args, spec, representation)
+        args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
+        if state is None:
+            self.log_path.unlink(missing_ok=True)
+        self.windows = TrainingWindows.build(train_sequences, scorer(spec, representation),
+                                             self.config.sequence_frames, args.stride, device)
+
+        self.model = model = MGCN(self.config).to(device)
+        if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
+            torch.manual_seed(args.seed + replica.rank)
+        if initial is not None:
+            model.load_state_dict(initial["model"])
+        teacher = ensemble_teacher(args.teacher, self.config.horizon, device, self.threads) if args.teacher else None
+        recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
+                        mirror_probability=args.mirror, clip=args.clip,
+                        teacher_weight=args.teacher_weight if teacher is not None else 0.0)
+        self.augment = Augmenter(spec.skeleton, recipe, device)
+        self.precision = resolve_precision(args.precision, device)
+        self.optimizer = make_optimizer(model, args.lr)
+        batch_size = min(args.batch_size, len(self.windows))
+        self.batch_size = batch_size - batch_size % replica.world
+        self.steps_per_epoch = len(self.windows) // self.batch_size  # the last partial batch is dropped
+        self.lr_scale = 1.0
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer,
+            lambda step: self.lr_scale * schedule_factor(args.schedule, step, self.steps_per_epoch, args))
+        self.average = WeightAverage(model, args.ema) if args.ema and replica.leader else None
+        self.generator = torch.Generator(device="cpu").manual_seed(args.seed)
+        self.first_epoch, self.best_score, self.elapsed_before = 1, math.inf, 0.0
+        if state is not None:
+            self.lr_scale = _restore(state, args, replica, model, self.optimizer, self.scheduler, self.average,
+                                     self.generator)
+            self.best_score, self.elapsed_before = state["best_score"], state["seconds"]
+            # a stopped epoch goes on (or starts over, without its order); a finished one is followed by the next
+            self.first_epoch = state["epoch"] if state.get("next_batch") else state["epoch"] + 1
+        self.progress = _resumed_progress(state, len(self.windows), device)
+        self.step = make_train_step(model, self.optimizer, recipe, self.precision, args.compile, teacher,
+                                    replica.average)
+        self.evaluated = self.average.module if self.average is not None else model
+        self.started = time.monotonic()
+
+    def _validate(self, model: nn.Module) -> tuple[dict, float]:
+        validation = (self.spec.validation_protocol,)
+        results = evaluate(torch_predictor(model, self.device), self.spec, self.val_sequences, self.config.horizon,
+                           validation, representation=self.representation)
+        return results, validation_score(results, self.spec.validation_protocol, self.representation)
+
+    def validate_and_save(self, progress: EpochProgress, rng_ranks: list[torch.Tensor]) -> None:
+        """Scores the evaluated weights (and the live ones, under an average), logs, and writes best.pt and
+        last.pt."""
+        torch.set_num_threads(max(1, self.args.threads))
+        results, score = self._validate(self.evaluated)
+        seconds = self.elapsed_before + time.monotonic() - self.started
+        key = "val_mpjpe_mm" if self.representation == "positions" else "val_mae_rad"
         record = {"epoch": progress.epoch,
                   "train_loss_" + key.rsplit("_", 1)[1]: progress.loss_total / max(progress.windows, 1), key: score,
-                  "val_by_ms": results[spec.validation_protocol]["average"]["model"][LOGGED[representation]],
-                  "lr": optimizer.param_groups[0]["lr"],
-                  "seconds": round(seconds, 1), "complete": progress.next_batch >= steps_per_epoch}
-        if average is not None:  # what the average gains over the live weights, measured every epoch
-            live = evaluate(torch_predictor(model, device), spec, val_sequences, config.horizon, validation,
-                            representation=representation)
-            record[key.replace("val_", "val_live_")] = validation_score(live, spec.validation_protocol,
-                                                                         representation)
-        torch.set_num_threads(threads)
-        with log_path.open("a") as log:
+                  "val_by_ms": results[self.spec.validation_protocol]["average"]["model"][LOGGED[self.representation]],
+                  "lr": self.optimizer.param_groups[0]["lr"],
+                  "seconds": round(seconds, 1), "complete": progress.next_batch >= self.steps_per_epoch}
+        if self.average is not None:  # what the average gains over the live weights, measured every epoch
+            record[key.replace("val_", "val_live_")] = self._validate(self.model)[1]
+        torch.set_num_threads(self.threads)
+        with self.log_path.open("a") as log:
             log.write(json.dumps(record) + "\n")
         print(json.dumps(record))
         # best.pt holds what evaluation and export need; last.pt adds what resuming needs (kept small
         # enough to commit when a run continues in a later session).
+        device = self.device
+        processor = (torch.cuda.get_device_name() if device.type == "cuda"
+                     else platform.processor() or platform.machine())
         weights = {
-            "config": config.to_dict(), "dataset": spec.name, "preset": preset, "model": evaluated.state_dict(),
-            "epoch": progress.epoch, "seconds": seconds, "precision": precision,
-            "hardware": f"{device.type}: {torch.cuda.get_device_name() if device.type == 'cuda' else platform.processor() or platform.machine()}, {replica.world} x {threads} threads",
-            "args": {k: _plain(v) for k, v in vars(args).items()},
+            "config": self.config.to_dict(), "dataset": self.spec.name, "preset": self.preset,
+            "model": self.evaluated.state_dict(), "epoch": progress.epoch, "seconds": seconds,
+            "precision": self.precision,
+            "hardware": f"{device.type}: {processor}, {self.replica.world} x {self.threads} threads",
+            "args": {k: _plain(v) for k, v in vars(self.args).items()},
         }
+        average = self.average
         resumable = {
-            **weights, "training_model": model.state_dict() if average is not None else None,
+            **weights, "training_model": self.model.state_dict() if average is not None else None,
             "averaged_steps": average.updates if average is not None else 0,
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "lr_scale": lr_scale,
-            "best_score": min(best_score, score), "rng": torch.get_rng_state(), "generator": generator.get_state(),
-            "rng_ranks": rng_ranks, **progress.saved(steps_per_epoch),
+            "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+            "lr_scale": self.lr_scale, "best_score": min(self.best_score, score), "rng": torch.get_rng_state(),
+            "generator": self.generator.get_state(), "rng_ranks": rng_ranks, **progress.saved(self.steps_per_epoch),
         }
-        if score < best_score:
-            best_score = score
-            torch.save({**weights, key: score}, best_path)
-        torch.save(resumable, last_path)
+        if score < self.best_score:
+            self.best_score = score
+            torch.save({**weights, key: score}, self.best_path)
+        torch.save(resumable, self.last_path)
 
-    started = time.monotonic()
-    budget_s = args.max_minutes * 60 if args.max_minutes else math.inf
-    print(f"{len(windows)} training windows of {length} frames, {sum(p.numel() for p in model.parameters())} "
-          f"parameters, device {device}, precision {precision}, compile {'on' if args.compile else 'off'}, "
-          f"{replica.world} x {threads} threads")
-    with stop_requests() if replica.leader else nullcontext([]) as received:
-        for epoch in range(first_epoch, args.epochs + 1):
-            model.train()
-            if progress is None or progress.epoch != epoch:
-                progress = EpochProgress(epoch, torch.randperm(len(starts), generator=generator).to(device))
-            stopping = False
-            with tqdm(range(progress.next_batch, steps_per_epoch), desc=f"epoch {epoch}", unit="batch",
-                      leave=False, mininterval=10, disable=not replica.leader, initial=progress.next_batch,
-                      total=steps_per_epoch) as bar:
-                for index in bar:
-                    # every process builds and augments the whole batch (one shuffling and augmentation RNG),
-                    # then trains on its share
-                    batch = frames[starts[progress.order[index * batch_size:(index + 1) * batch_size]][:, None]
-                                   + steps]
-                    loss = step(replica.share(augment(batch, generator)))
-                    scheduler.step()
-                    if average is not None:
-                        average.update(model)
-                    progress.loss_total += loss.item() * len(batch)
-                    progress.windows += len(batch)
-                    progress.next_batch = index + 1
-                    if index % 50 == 0:
-                        bar.set_postfix(loss_mm=f"{progress.loss_total / progress.windows:.2f}")
-                    if replica.any(bool(received) or time.monotonic() - started > budget_s):
-                        stopping = True
-                        break
-            rng_ranks = replica.gather(torch.get_rng_state())
-            if replica.leader:  # the followers wait in the vote below while the leader validates and saves
-                validate_and_save(progress, rng_ranks)
-            if replica.any(stopping or bool(received)):
-                if replica.leader:
-                    why = signal.Signals(received[0]).name if received else f"the {args.max_minutes}-minute budget"
-                    print(f"stopped after {why}; resume with --resume")
-                break
-    return best_path
+    def train_epoch(self, progress: EpochProgress, stop_requested: Callable[[], bool]) -> bool:
+        """Trains the epoch from its next batch; True when it stopped early (every process stops at the same
+        batch, by a vote)."""
+        self.model.train()
+        with tqdm(range(progress.next_batch, self.steps_per_epoch), desc=f"epoch {progress.epoch}", unit="batch",
+                  leave=False, mininterval=10, disable=not self.replica.leader, initial=progress.next_batch,
+                  total=self.steps_per_epoch) as bar:
+            for index in bar:
+                # every process builds and augments the whole batch (one shuffling and augmentation RNG), then
+                # trains on its share
+                indices = progress.order[index * self.batch_size:(index + 1) * self.batch_size]
+                batch = self.windows.batch(indices)
+                loss = self.step(self.replica.share(self.augment(batch, self.generator)))
+                self.scheduler.step()
+                if self.average is not None:
+                    self.average.update(self.model)
+                progress.loss_total += loss.item() * len(batch)
+                progress.windows += len(batch)
+                progress.next_batch = index + 1
+                if index % 50 == 0:
+                    bar.set_postfix(loss_mm=f"{progress.loss_total / progress.windows:.2f}")
+                if self.replica.any(stop_requested()):
+                    return True
+        return False
+
+    def loop(self) -> None:
+        """The epochs left, until the end, the budget or a stop signal."""
+        args = self.args
+        budget_s = args.max_minutes * 60 if args.max_minutes else math.inf
+        print(f"{len(self.windows)} training windows of {self.config.sequence_frames} frames, "
+              f"{sum(p.numel() for p in self.model.parameters())} parameters, device {self.device}, "
+              f"precision {self.precision}, compile {'on' if args.compile else 'off'}, "
+              f"{self.replica.world} x {self.threads} threads")
+        progress = self.progress
+        with stop_requests() if self.replica.leader else nullcontext([]) as received:
+            def stop_requested() -> bool:
+                return bool(received) or time.monotonic() - self.started > budget_s
+
+            for epoch in range(self.first_epoch, args.epochs + 1):
+                if progress is None or progress.epoch != epoch:
+                    progress = EpochProgress(epoch, torch.randperm(len(self.windows), generator=self.generator)
+                                             .to(self.device))
+                stopping = self.train_epoch(progress, stop_requested)
+                rng_ranks = self.replica.gather(torch.get_rng_state())
+                if self.replica.leader:  # the followers wait in the vote below while the leader validates and saves
+                    self.validate_and_save(progress, rng_ranks)
+                if self.replica.any(stopping or bool(received)):
+                    if self.replica.leader:
+                        why = signal.Signals(received[0]).name if received else f"the {args.max_minutes}-minute budget"
+                        print(f"stopped after {why}; resume with --resume")
+                    return
+
+
+def train(args: argparse.Namespace, replica: Replica = Replica()) -> Path:
+    """One process's part of a run; returns the path of the best checkpoint."""
+    run = Run(args, replica)
+    run.loop()
+    return run.best_path
 
 
 def main(argv: list[str] | None = None) -> None:
