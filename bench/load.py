@@ -32,6 +32,10 @@ import httpx
 import numpy as np
 import websockets
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from service.registry import ModelCard  # noqa: E402
+
 try:  # the load generator shares the server's cores, so it should spend as little CPU as it can
     from uvloop import run as run_event_loop
 except ImportError:  # uvloop is not built for every platform
@@ -134,14 +138,15 @@ def process_stats(pids: list[int]) -> tuple[float, float]:
     return rss_kb / 1024, ticks / os.sysconf("SC_CLK_TCK")
 
 
-async def stream_session(port: int, model: str, joints: int, duration: float, stats: dict, start_at: float) -> None:
+async def stream_session(port: int, model: str, joints: int, horizon: int, duration: float, stats: dict,
+                         start_at: float) -> None:
     rng = np.random.default_rng(int(start_at * 1e6) % 2**32)
     base = rng.normal(scale=300, size=(joints, 3)).astype(np.float32)
     drift = rng.normal(scale=5, size=(joints, 3)).astype(np.float32)
     sent: dict[int, float] = {}
     try:
         async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream", max_size=2**22) as ws:
-            await ws.send(json.dumps({"type": "hello", "model": model, "horizon": 25, "encoding": "f32"}))
+            await ws.send(json.dumps({"type": "hello", "model": model, "horizon": horizon, "encoding": "f32"}))
             json.loads(await ws.recv())
 
             async def receive() -> None:
@@ -187,7 +192,7 @@ async def http_load(port: int, rate: float, duration: float, stats: dict) -> Non
 
 
 async def run_load(port: int, deployment: Deployment, sessions: int, duration: float, model: str, joints: int,
-                   http_rate: float, rss_every: float) -> dict:
+                   horizon: int, http_rate: float, rss_every: float) -> dict:
     stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
              "http_errors": 0, "rss_mib": []}
     pids = deployment.pids()
@@ -201,7 +206,7 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
             await asyncio.sleep(rss_every)
 
     sampler = asyncio.create_task(sample_rss())
-    tasks = [stream_session(port, model, joints, duration, stats, start + i / (FPS * sessions))
+    tasks = [stream_session(port, model, joints, horizon, duration, stats, start + i / (FPS * sessions))
              for i in range(sessions)]
     if http_rate > 0:
         tasks.append(http_load(port, http_rate, duration, stats))
@@ -233,17 +238,19 @@ def _own_cpu_seconds() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def flop_ceiling(model: str) -> float:
+def read_card(model: str) -> tuple[ModelCard, dict]:
+    """The shipped model's card, parsed (joints, horizon, passes) and as written (its networks' configs)."""
+    card_path = ROOT / "service" / "models" / f"{model}.json"
+    raw = json.loads(card_path.read_text())
+    return ModelCard.from_dict(raw, card_path), raw
+
+
+def flop_ceiling(card: ModelCard, raw: dict) -> float:
     """Sessions at 25 fps the GEMM peak allows for this model's FLOPs (the physical limit here)."""
-    sys.path.insert(0, str(ROOT))
     from bench.predictor import gemm_peak_gflops
     from model.info import network_cost
     from model.presets import MGCNConfig
-    from service.registry import ModelCard
-    card_path = ROOT / "service" / "models" / f"{model}.json"
-    raw = json.loads(card_path.read_text())
-    card = ModelCard.from_dict(raw, card_path)  # passes: mirror-averaged or an ensemble's members
-    # the networks the card holds: an ensemble's members, or its one network (its own sizes, not its preset's)
+    # passes: mirror-averaged or an ensemble's members; the networks the card holds: an ensemble's members, or its one network (its own sizes, not its preset's)
     configs = [member["config"] for member in raw.get("ensemble", [])] or [raw["config"]]
     per_pass = np.mean([network_cost(MGCNConfig(**config))["flops"] for config in configs])
     flops = per_pass * card.passes
@@ -265,7 +272,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=1,
                         help="runs per session count, interleaved across counts; N is judged on the median p99 "
                              "(this machine is shared and its speed drifts) and on no errors in any run")
-    parser.add_argument("--model", default="h36m-small-t25")
+    parser.add_argument("--model", default="h36m-small-t25", help="the shipped model the streams use, at its horizon")
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
     parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")
     parser.add_argument("--rss-every", type=float, default=1.0)
@@ -276,7 +283,7 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     duration = min(args.duration, 900.0)
-    joints = 22 if args.model.startswith("h36m") else 25
+    card, raw_card = read_card(args.model)
     deployment = Deployment(args.workers, args.balancer, args.threads,
                             dict(item.split("=", 1) for item in args.server_env))
     port = deployment.start()
@@ -286,7 +293,7 @@ def main() -> None:
               "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         for _ in range(max(1, args.repeats)):
             for sessions in args.sweep or [args.sessions]:
-                result = run_event_loop(run_load(port, deployment, sessions, duration, args.model, joints,
+                result = run_event_loop(run_load(port, deployment, sessions, duration, args.model, card.joints, card.horizon,
                                                  args.http_rate, args.rss_every))
                 results.append(result)
                 print_row(result)
@@ -296,7 +303,7 @@ def main() -> None:
     if args.repeats > 1:
         print_summary(summary)
     held = [s["sessions"] for s in summary if s["median_p99_ms"] < LATE_MS and s["errors"] == 0]
-    ceiling = flop_ceiling(args.model)
+    ceiling = flop_ceiling(card, raw_card)
     print(f"\nlargest N with p99 < {LATE_MS:.0f} ms and no errors: {max(held) if held else 'none'}; "
           f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
     if args.json:

@@ -120,10 +120,12 @@ def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
     return torch.from_numpy(np.concatenate(parts)), offsets
 
 
-# What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with.
-RESUMED_ARGUMENTS = ("dataset", "horizon", "batch_size", "lr", "schedule", "lr_decay", "decay_every", "clip",
-                     "velocity_weight", "reverse", "mirror", "ema", "stride", "phases", "actions", "seed",
-                     "teacher", "teacher_weight")
+# What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with (the network
+# itself comes from the checkpoint's config; its preset arguments are restored so that the run's record, and the
+# card of a model exported from it, say how it was made).
+RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "override", "batch_size", "lr", "schedule", "lr_decay",
+                     "decay_every", "clip", "velocity_weight", "reverse", "mirror", "ema", "stride", "phases",
+                     "actions", "seed", "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
