@@ -1,5 +1,6 @@
 """A short load smoke: the real load generator against a real server, a few sessions for a few seconds, for
-each deployment it can target (one process, two workers with Redis, two replicas behind HAProxy)."""
+each deployment it can target (one process, two workers with Redis, two replicas behind HAProxy), and a
+10-frame model, whose streams must ask for its own horizon."""
 
 from __future__ import annotations
 
@@ -14,7 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("target, needs", [([], []), (["--workers", "2"], ["redis-server"]),
+@pytest.mark.parametrize("target, needs", [([], []), (["--model", "h36m-small-t10"], []),
+                                           (["--workers", "2"], ["redis-server"]),
                                            (["--balancer"], ["redis-server", "haproxy"])])
 def test_a_few_streaming_sessions_get_their_predictions_without_errors(tmp_path, target, needs):
     missing = [binary for binary in needs if shutil.which(binary) is None]
