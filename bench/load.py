@@ -138,15 +138,15 @@ def process_stats(pids: list[int]) -> tuple[float, float]:
     return rss_kb / 1024, ticks / os.sysconf("SC_CLK_TCK")
 
 
-async def stream_session(port: int, model: str, joints: int, horizon: int, duration: float, stats: dict,
-                         start_at: float) -> None:
+async def stream_session(port: int, card: ModelCard, duration: float, stats: dict, start_at: float) -> None:
+    """One stream of the card's model at its own horizon."""
     rng = np.random.default_rng(int(start_at * 1e6) % 2**32)
-    base = rng.normal(scale=300, size=(joints, 3)).astype(np.float32)
-    drift = rng.normal(scale=5, size=(joints, 3)).astype(np.float32)
+    base = rng.normal(scale=300, size=(card.joints, 3)).astype(np.float32)
+    drift = rng.normal(scale=5, size=(card.joints, 3)).astype(np.float32)
     sent: dict[int, float] = {}
     try:
         async with websockets.connect(f"ws://127.0.0.1:{port}/v1/stream", max_size=2**22) as ws:
-            await ws.send(json.dumps({"type": "hello", "model": model, "horizon": horizon, "encoding": "f32"}))
+            await ws.send(json.dumps({"type": "hello", "model": card.name, "horizon": card.horizon, "encoding": "f32"}))
             json.loads(await ws.recv())
 
             async def receive() -> None:
@@ -191,8 +191,8 @@ async def http_load(port: int, rate: float, duration: float, stats: dict) -> Non
             await asyncio.sleep(max(0.0, 1 / rate - (time.perf_counter() - started)))
 
 
-async def run_load(port: int, deployment: Deployment, sessions: int, duration: float, model: str, joints: int,
-                   horizon: int, http_rate: float, rss_every: float) -> dict:
+async def run_load(port: int, deployment: Deployment, sessions: int, duration: float, card: ModelCard,
+                   http_rate: float, rss_every: float) -> dict:
     stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
              "http_errors": 0, "rss_mib": []}
     pids = deployment.pids()
@@ -206,7 +206,7 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
             await asyncio.sleep(rss_every)
 
     sampler = asyncio.create_task(sample_rss())
-    tasks = [stream_session(port, model, joints, horizon, duration, stats, start + i / (FPS * sessions))
+    tasks = [stream_session(port, card, duration, stats, start + i / (FPS * sessions))
              for i in range(sessions)]
     if http_rate > 0:
         tasks.append(http_load(port, http_rate, duration, stats))
@@ -250,7 +250,8 @@ def flop_ceiling(card: ModelCard, raw: dict) -> float:
     from bench.predictor import gemm_peak_gflops
     from model.info import network_cost
     from model.presets import MGCNConfig
-    # passes: mirror-averaged or an ensemble's members; the networks the card holds: an ensemble's members, or its one network (its own sizes, not its preset's)
+    # the networks the card holds (an ensemble's members, or its one network at its own sizes, not its preset's),
+    # times its passes (mirror averaging, an ensemble's members)
     configs = [member["config"] for member in raw.get("ensemble", [])] or [raw["config"]]
     per_pass = np.mean([network_cost(MGCNConfig(**config))["flops"] for config in configs])
     flops = per_pass * card.passes
@@ -293,8 +294,8 @@ def main() -> None:
               "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         for _ in range(max(1, args.repeats)):
             for sessions in args.sweep or [args.sessions]:
-                result = run_event_loop(run_load(port, deployment, sessions, duration, args.model, card.joints, card.horizon,
-                                                 args.http_rate, args.rss_every))
+                result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,
+                                                 args.rss_every))
                 results.append(result)
                 print_row(result)
     finally:
