@@ -62,6 +62,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
     parser.add_argument("--velocity-weight", type=float, default=0.0,
                         help="add this times the MPJPE of frame-to-frame velocities to the loss")
+    parser.add_argument("--observed-weight", type=float, default=1.0,
+                        help="loss weight of each observed frame's reconstruction against 1 for a future frame "
+                             "(1: the paper's loss over all frames; 0: the future only)")
     parser.add_argument("--reverse", type=float, default=0.0, help="probability of playing a window backwards")
     parser.add_argument("--mirror", type=float, default=0.0, help="probability of a left/right mirrored window")
     parser.add_argument("--ema", type=float, default=0.0,
@@ -124,8 +127,8 @@ def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
 # itself comes from the checkpoint's config; its preset arguments are restored so that the run's record, and the
 # card of a model exported from it, say how it was made).
 RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "override", "batch_size", "lr", "schedule", "lr_decay",
-                     "decay_every", "clip", "velocity_weight", "reverse", "mirror", "ema", "stride", "phases",
-                     "actions", "seed", "teacher", "teacher_weight")
+                     "decay_every", "clip", "velocity_weight", "observed_weight", "reverse", "mirror", "ema", "stride",
+                     "phases", "actions", "seed", "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
@@ -362,7 +365,8 @@ class Run:
         if initial is not None:
             model.load_state_dict(initial["model"])
         teacher = ensemble_teacher(args.teacher, self.config.horizon, device, self.threads) if args.teacher else None
-        recipe = Recipe(velocity_weight=args.velocity_weight, reverse_probability=args.reverse,
+        recipe = Recipe(velocity_weight=args.velocity_weight, observed_weight=args.observed_weight,
+                        reverse_probability=args.reverse,
                         mirror_probability=args.mirror, clip=args.clip,
                         teacher_weight=args.teacher_weight if teacher is not None else 0.0)
         self.augment = Augmenter(spec.skeleton, recipe, device)

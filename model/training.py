@@ -31,6 +31,7 @@ class Recipe:
     mirror_probability: float = 0.0  # left/right swapped, x negated
     clip: float = 1.0  # gradient norm clip
     teacher_weight: float = 0.0  # weight of the loss against a teacher's forecast of the future frames
+    observed_weight: float = 1.0  # weight of each observed frame's reconstruction against 1 for a future frame
 
 
 Teacher = Callable[[torch.Tensor], torch.Tensor]  # observed frames -> forecast future frames, no gradient
@@ -70,28 +71,50 @@ def resolve_precision(choice: str, device: torch.device, flags: set[str] | None 
     return "bf16" if bf16_unit(flags) is not None and platform.machine() in ("x86_64", "AMD64") else "fp32"
 
 
-def mpjpe(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def _frame_mean(errors: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    """The mean of (batch, frames, ...) errors, each frame counted with its weight (None: all alike)."""
+    if weights is None:
+        return errors.mean()
+    per_frame = errors.flatten(2).mean(dim=(0, 2))
+    return (per_frame * weights).sum() / weights.sum()
+
+
+def mpjpe(predicted: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
     """Mean per-joint position error over every frame and joint, in the inputs' units."""
-    return (predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1).mean()
+    return _frame_mean((predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1), weights)
 
 
-def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0) -> torch.Tensor:
-    """The paper's MPJPE over all frames, plus optionally the MPJPE of the frame-to-frame velocities."""
+def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0,
+                weights: torch.Tensor | None = None) -> torch.Tensor:
+    """The paper's MPJPE over all frames, plus optionally the MPJPE of the frame-to-frame velocities (a
+    velocity counts with the weight of the frame it arrives at)."""
     predicted = predicted.float()
-    loss = mpjpe(predicted, target)
+    loss = mpjpe(predicted, target, weights)
     if velocity_weight:
-        loss = loss + velocity_weight * mpjpe(predicted.diff(dim=1), target.diff(dim=1))
+        later = None if weights is None else weights[1:]
+        loss = loss + velocity_weight * mpjpe(predicted.diff(dim=1), target.diff(dim=1), later)
     return loss
 
 
-def angle_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0) -> torch.Tensor:
+def angle_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0,
+               weights: torch.Tensor | None = None) -> torch.Tensor:
     """The paper's Eq. 10 for angles: the mean absolute error over every frame and dimension (radians), plus
     optionally that of the frame-to-frame differences."""
     predicted = predicted.float()
-    loss = (predicted - target).abs().mean()
+    loss = _frame_mean((predicted - target).abs(), weights)
     if velocity_weight:
-        loss = loss + velocity_weight * (predicted.diff(dim=1) - target.diff(dim=1)).abs().mean()
+        later = None if weights is None else weights[1:]
+        loss = loss + velocity_weight * _frame_mean((predicted.diff(dim=1) - target.diff(dim=1)).abs(), later)
     return loss
+
+
+def frame_weights(observed: int, future: int, observed_weight: float,
+                  device: torch.device | str = "cpu") -> torch.Tensor | None:
+    """Per-frame loss weights: `observed_weight` for each reconstructed observed frame, 1 for each future one.
+    None (a plain mean) at weight 1, the paper's loss over all frames."""
+    if observed_weight == 1.0:
+        return None
+    return torch.tensor([observed_weight] * observed + [1.0] * future, device=device)
 
 
 LOSSES = {"positions": motion_loss, "expmap": angle_loss}
@@ -133,13 +156,14 @@ def make_train_step(model: nn.Module, optimizer: torch.optim.Optimizer, recipe: 
     observed_frames = model.config.input_frames
     device_type = next(model.parameters()).device.type
     loss = LOSSES[model.config.representation]
+    weights = frame_weights(observed_frames, model.config.horizon, recipe.observed_weight, device_type)
     if (teacher is None) != (recipe.teacher_weight == 0):
         raise ValueError("a teacher needs a teacher_weight, and a teacher_weight a teacher")
 
     def loss_of(windows: torch.Tensor, taught: torch.Tensor | None) -> torch.Tensor:
         with torch.autocast(device_type, dtype=torch.bfloat16, enabled=precision == "bf16"):
             predicted = model.forward_sequence(windows[:, :observed_frames])
-        total = loss(predicted, windows, recipe.velocity_weight)
+        total = loss(predicted, windows, recipe.velocity_weight, weights)
         if taught is not None:
             total = total + recipe.teacher_weight * loss(predicted[:, observed_frames:], taught, recipe.velocity_weight)
         return total

@@ -65,17 +65,18 @@ def test_a_resumed_run_reads_its_own_dataset_not_the_command_line(synthetic_root
     assert len((out / "log.jsonl").read_text().splitlines()) == 2
 
 
-def test_a_resumed_run_keeps_its_network_and_records_the_override_that_made_it(synthetic_root, tmp_path):
+def test_a_resumed_run_keeps_its_network_loss_and_the_override_that_made_it(synthetic_root, tmp_path):
     import torch
 
     out = tmp_path / "run"
     common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
               "--data-root", str(synthetic_root), "--out", str(out)]
-    mgcn_train(common + ["--epochs", "1", "--override", "feature_dim=32"])
-    mgcn_train(common + ["--epochs", "2", "--resume"])  # no --override on the command line
+    mgcn_train(common + ["--epochs", "1", "--override", "feature_dim=32", "--observed-weight", "0"])
+    mgcn_train(common + ["--epochs", "2", "--resume"])  # neither flag on the command line
     saved = torch.load(out / "last.pt", weights_only=False)
     assert saved["epoch"] == 2 and saved["config"]["feature_dim"] == 32
     assert saved["args"]["override"] == ["feature_dim=32"]  # what an exported card's "arguments" then say
+    assert saved["args"]["observed_weight"] == 0.0
 
 
 def test_two_phases_double_the_training_windows_and_a_resume_keeps_them(synthetic_root, tmp_path, capsys):

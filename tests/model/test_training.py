@@ -6,7 +6,8 @@ import torch
 from model import build_model
 from model.data import load_sequences, get_dataset
 from model.skeleton import get_skeleton
-from model.training import (Augmenter, Recipe, WeightAverage, make_optimizer, make_train_step, motion_loss, mpjpe,
+from model.training import (Augmenter, Recipe, WeightAverage, angle_loss, frame_weights, make_optimizer, make_train_step,
+                            motion_loss, mpjpe,
                             resolve_precision)
 from tests.conftest import require_data
 
@@ -29,6 +30,34 @@ def test_velocity_term_sees_what_position_error_does_not():
     assert motion_loss(shifted, target, 1.0).item() == pytest.approx(motion_loss(shifted, target).item(), rel=1e-5)
     jitter = target + torch.randn_like(target)
     assert motion_loss(jitter, target, 1.0) > motion_loss(jitter, target) * 1.5
+
+
+def test_observed_weight_zero_scores_the_future_frames_only():
+    target = windows(frames=20)
+    wrong_past, wrong_future = target.clone(), target.clone()
+    wrong_past[:, :10] += torch.randn_like(target[:, :10])
+    wrong_future[:, 10:] += torch.randn_like(target[:, 10:])
+    future_only = frame_weights(10, 10, 0.0)
+    assert frame_weights(10, 10, 1.0) is None  # the paper's plain mean
+    for loss in (motion_loss, angle_loss):
+        assert loss(wrong_future, target, 1.0, future_only) > 0
+        # the first future frame's velocity comes from the last observed frame, which still counts there
+        past_but_last = target.clone()
+        past_but_last[:, :9] += 5.0
+        assert loss(past_but_last, target, 1.0, future_only).item() == pytest.approx(0.0, abs=1e-5)
+        assert loss(wrong_past, target, 1.0, future_only).item() > 0  # frame 9 moved, so the velocity into 10 is off
+        assert loss(wrong_past, target, 0.0, future_only).item() == pytest.approx(0.0, abs=1e-5)
+
+
+def test_frame_weights_at_one_give_the_plain_mean_and_half_weight_interpolates():
+    target = windows(frames=20)
+    predicted = target + torch.randn_like(target)
+    equal = torch.ones(20)
+    assert motion_loss(predicted, target, 1.0, equal).item() == pytest.approx(motion_loss(predicted, target, 1.0).item(),
+                                                                            rel=1e-5)
+    past, future = mpjpe(predicted[:, :10], target[:, :10]), mpjpe(predicted[:, 10:], target[:, 10:])
+    half = mpjpe(predicted, target, frame_weights(10, 10, 0.5))
+    assert half.item() == pytest.approx(((0.5 * 10 * past + 10 * future) / 15).item(), rel=1e-5)
 
 
 def test_mirroring_a_real_pose_keeps_bone_lengths_and_twice_is_identity():
