@@ -350,6 +350,7 @@ class Run:
             state = None
             self.config, self.preset, initial = _network(args, spec)
         self.representation = representation = self.config.representation
+        self.loss_label = "loss_mm" if representation == "positions" else "loss_rad"
         if representation == "expmap" and args.mirror:
             raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
         train_sequences, self.val_sequences = _sequences(args, spec, representation)
@@ -463,7 +464,7 @@ class Run:
                 progress.windows += len(batch)
                 progress.next_batch = index + 1
                 if index % 50 == 0:
-                    bar.set_postfix(loss_mm=f"{progress.loss_total / progress.windows:.2f}")
+                    bar.set_postfix({self.loss_label: f"{progress.loss_total / progress.windows:.4g}"})
                 if self.replica.any(stop_requested()):
                     return True
         return False
