@@ -99,7 +99,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="with --teacher: weight of the loss against the teacher's future frames")
     parser.add_argument("--resume-lr", type=float, default=None,
                         help="with --resume: scale the rest of the schedule so that it continues from this rate")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    if args.observed_weight < 0:
+        parser.error("--observed-weight must be 0 or more")
+    return args
 
 
 def _parse_override(text: str) -> tuple[str, object]:

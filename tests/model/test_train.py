@@ -208,3 +208,10 @@ def test_a_stopped_epoch_starts_over_when_the_training_set_changed_before_the_re
     assert "the epoch starts over" in capsys.readouterr().out
     log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
     assert [(r["epoch"], r["complete"]) for r in log] == [(1, False), (1, True)]
+
+
+def test_a_negative_observed_weight_is_refused_before_anything_runs(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        mgcn_train(["--observed-weight", "-1", "--out", str(tmp_path / "run")])
+    assert "--observed-weight must be 0 or more" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
