@@ -79,33 +79,42 @@ def _frame_mean(errors: torch.Tensor, weights: torch.Tensor | None) -> torch.Ten
     return (per_frame * weights).sum() / weights.sum()
 
 
+def _joint_distances(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return (predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1)
+
+
+def _absolute_errors(predicted: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    return (predicted - target).abs()
+
+
 def mpjpe(predicted: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
     """Mean per-joint position error over every frame and joint, in the inputs' units."""
-    return _frame_mean((predicted - target).unflatten(-1, (-1, 3)).norm(dim=-1), weights)
+    return _frame_mean(_joint_distances(predicted, target), weights)
+
+
+def _with_velocity(errors: Callable[[torch.Tensor, torch.Tensor], torch.Tensor], predicted: torch.Tensor,
+                   target: torch.Tensor, velocity_weight: float, weights: torch.Tensor | None) -> torch.Tensor:
+    """The frame-weighted mean error, plus `velocity_weight` times that of the frame-to-frame differences (a
+    difference counts with the weight of the frame it arrives at)."""
+    predicted = predicted.float()
+    loss = _frame_mean(errors(predicted, target), weights)
+    if velocity_weight:
+        later = None if weights is None else weights[1:]
+        loss = loss + velocity_weight * _frame_mean(errors(predicted.diff(dim=1), target.diff(dim=1)), later)
+    return loss
 
 
 def motion_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0,
                 weights: torch.Tensor | None = None) -> torch.Tensor:
-    """The paper's MPJPE over all frames, plus optionally the MPJPE of the frame-to-frame velocities (a
-    velocity counts with the weight of the frame it arrives at)."""
-    predicted = predicted.float()
-    loss = mpjpe(predicted, target, weights)
-    if velocity_weight:
-        later = None if weights is None else weights[1:]
-        loss = loss + velocity_weight * mpjpe(predicted.diff(dim=1), target.diff(dim=1), later)
-    return loss
+    """The paper's MPJPE over all frames, plus optionally the MPJPE of the frame-to-frame velocities."""
+    return _with_velocity(_joint_distances, predicted, target, velocity_weight, weights)
 
 
 def angle_loss(predicted: torch.Tensor, target: torch.Tensor, velocity_weight: float = 0.0,
                weights: torch.Tensor | None = None) -> torch.Tensor:
     """The paper's Eq. 10 for angles: the mean absolute error over every frame and dimension (radians), plus
     optionally that of the frame-to-frame differences."""
-    predicted = predicted.float()
-    loss = _frame_mean((predicted - target).abs(), weights)
-    if velocity_weight:
-        later = None if weights is None else weights[1:]
-        loss = loss + velocity_weight * _frame_mean((predicted.diff(dim=1) - target.diff(dim=1)).abs(), later)
-    return loss
+    return _with_velocity(_absolute_errors, predicted, target, velocity_weight, weights)
 
 
 def frame_weights(observed: int, future: int, observed_weight: float,
