@@ -4,7 +4,9 @@ forward kinematics beside a position model's (Table II's "ours" row).
     python bench/angle_table.py service/models/h36m-small-expmap-t10.onnx service/models/h36m-small-t10.onnx
 
 The paper's 4 main actions and the 15-action average, at 80 / 160 / 320 / 400 ms, zero velocity in brackets,
-under `srnn8` and `256`; the paper's average (measured on S5; S5 is not in the shared data) beside it.
+under `srnn8` and `256`; the paper's average (measured on S5; S5 is not in the shared data) beside it. A row
+with every angle difference wrapped onto the circle shows where one angle crossing +-pi moves the literature's
+average (on `srnn8`'s 8 windows an action, one crossing adds about 2 pi / 120 = 0.05 rad to the average).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ def table_i(results: dict, name: str) -> str:
         table = results[protocol]
         lines += [f"| {action} | {cells(table[action], 'mae', 3)} |" for action in MAIN_ACTIONS]
         lines.append(f"| **average, 15 actions** | {cells(table['average'], 'mae', 3)} |")
+        lines.append(f"| average, each angle difference wrapped to [-pi, pi) | {cells(table['average'], 'mae_wrapped', 3)} |")
         lines += ["| MGCN paper (S5), average | " + " | ".join(f"{v:.2f}" for v in PAPER_AVERAGE_MAE) + " |", ""]
     return "\n".join(lines)
 

@@ -22,6 +22,7 @@ def metric_labels(skeleton: Skeleton) -> dict[str, str]:
     for CMU), mm; or the Euler-angle MAE, rad."""
     return {"full": f"{skeleton.num_joints}-joint (papers' convention), mm",
             "used": f"{skeleton.num_used} used joints, mm", "mae": "Euler-angle MAE (Martinez et al. 2017), rad",
+            "mae_wrapped": "Euler-angle MAE with each difference wrapped to [-pi, pi) (not the literature's), rad",
             "fk": f"{skeleton.num_joints}-joint MPJPE of the angles through forward kinematics, mm"}
 
 
@@ -117,7 +118,7 @@ def markdown(results: dict, title: str, skeleton: Skeleton) -> str:
                 if entry.get("missing"):
                     lines.append(f"| {action} | " + " | ".join("no file here" for _ in columns) + " |")
                     continue
-                digits = 3 if joint_set == "mae" else 1
+                digits = 3 if joint_set.startswith("mae") else 1
                 cells = [f"{entry['model'][joint_set][ms]:.{digits}f} ({entry['zero_velocity'][joint_set][ms]:.{digits}f})"
                          for ms in columns]
                 name = f"**{action}**" if action == "average" else action

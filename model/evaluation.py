@@ -27,8 +27,9 @@ def zero_velocity(observed: np.ndarray, horizon: int) -> np.ndarray:
 class Scorer:
     """What a predictor sees of a window (its nodes) and how its future is scored: MPJPE over the used joints
     and the full tree ("used", "full", mm) for positions; for exp-map angles, the literature's Euler MAE ("mae",
-    rad) and the 32-joint MPJPE through forward kinematics ("fk", mm), the dims a model does not predict held
-    at their last observed value."""
+    rad), the same with each angle difference wrapped onto the circle ("mae_wrapped", rad) and the 32-joint
+    MPJPE through forward kinematics ("fk", mm), the dims a model does not predict held at their last observed
+    value."""
 
     observe: Callable[[np.ndarray, int], np.ndarray]  # windows, observed frames -> (n, frames, nodes)
     score: Callable[[np.ndarray, np.ndarray, int], dict[str, np.ndarray]]  # predicted, windows, observed -> metrics
@@ -55,7 +56,8 @@ def scorer(spec: DatasetSpec, representation: Representation) -> Scorer:
         future = truth[:, observed:]
         positions = [forward_kinematics(r.reshape(-1, r.shape[-1]), skeleton).reshape(*r.shape[:2], -1, 3)
                      for r in (full, future)]
-        return {"mae": euler_mae_per_frame(full, future), "fk": mpjpe_per_frame(*positions)}
+        return {"mae": euler_mae_per_frame(full, future), "mae_wrapped": euler_mae_per_frame(full, future, wrap=True),
+                "fk": mpjpe_per_frame(*positions)}
     return Scorer(lambda windows, k: rows(windows)[:, :k, dims], score_angles)
 
 

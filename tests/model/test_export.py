@@ -73,5 +73,7 @@ def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, da
     assert len(card["angles"]["dims"]) == 48 and len(card["angles"]["fixed_row"]) == 99
     assert len(card["skeleton"]["offsets_mm"]) == 32 and len(card["skeleton"]["joint_names"]) == 20
     srnn8 = card["validation"]["srnn8"]
-    assert set(srnn8["model"]) == {"mae", "fk"} and set(srnn8["zero_velocity"]["mae"]) == {"80", "160", "320", "400"}
+    assert set(srnn8["model"]) == {"mae", "mae_wrapped", "fk"}
+    assert set(srnn8["zero_velocity"]["mae"]) == {"80", "160", "320", "400"}
+    assert all(srnn8["model"]["mae_wrapped"][ms] <= srnn8["model"]["mae"][ms] + 1e-9 for ms in srnn8["model"]["mae"])
     assert 0.2 < srnn8["zero_velocity"]["mae"]["80"] < 0.4  # S11's zero-velocity MAE (reference: 0.31 rad)

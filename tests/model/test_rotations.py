@@ -55,3 +55,18 @@ def test_euler_mae_ignores_global_and_still_dims():
     moved = truth.copy()
     moved[..., 60] += 0.1
     assert np.all(euler_mae_per_frame(moved, truth) > 0)
+
+
+
+def test_wrapped_euler_mae_counts_a_crossing_of_pi_as_the_small_rotation_it_is():
+    """A joint turning about x towards pi, and a forecast whose last frame overshoots pi by 0.04 rad: 0.07 rad
+    from the truth, but its Euler angle lands just under +pi where the truth's is just over -pi. The
+    literature's MAE scores the numeric difference (about 2 pi), the wrapped one the rotation between them."""
+    truth = np.zeros((1, 10, 99))
+    truth[0, :, 60] = np.pi - 0.23 + np.linspace(0.0, 0.2, 10)  # exp-map angle about x; the last is pi - 0.03
+    predicted = truth.copy()
+    predicted[0, -1, 60] = np.pi + 0.04
+    literature = euler_mae_per_frame(predicted, truth)
+    wrapped = euler_mae_per_frame(predicted, truth, wrap=True)
+    np.testing.assert_allclose(wrapped, [0] * 9 + [0.07], atol=1e-9)
+    np.testing.assert_allclose(literature, [0] * 9 + [2 * np.pi - 0.07], atol=1e-9)

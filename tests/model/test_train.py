@@ -104,7 +104,7 @@ def test_an_angle_model_trains_on_exp_maps_and_is_scored_by_mae_and_fk(synthetic
     mgcn_eval([str(out / "best.pt"), "--folder", "S11", "--data-root", str(synthetic_root), "--protocols", "srnn8",
                "--json", str(results_path)])
     walking = json.loads(results_path.read_text())["results"]["srnn8"]["walking"]
-    assert set(walking["model"]) == {"mae", "fk"} and walking["model"]["mae"]["80"] > 0
+    assert set(walking["model"]) == {"mae", "mae_wrapped", "fk"} and walking["model"]["mae"]["80"] > 0
     assert "Euler-angle MAE" in capsys.readouterr().out
 
 
