@@ -57,7 +57,6 @@ def test_euler_mae_ignores_global_and_still_dims():
     assert np.all(euler_mae_per_frame(moved, truth) > 0)
 
 
-
 def test_wrapped_euler_mae_counts_a_crossing_of_pi_as_the_small_rotation_it_is():
     """A joint turning about x towards pi, and a forecast whose last frame overshoots pi by 0.04 rad: 0.07 rad
     from the truth, but its Euler angle lands just under +pi where the truth's is just over -pi. The
