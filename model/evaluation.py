@@ -11,7 +11,7 @@ import numpy as np
 from model.data import DatasetSpec, Sequence
 from model.data.sequences import Representation
 from model.kinematics import forward_kinematics
-from model.metrics import euler_mae_per_frame, horizon_frames, mpjpe_per_frame, mpjpe_tables
+from model.metrics import euler_differences, horizon_frames, mae_of_differences, mpjpe_per_frame, mpjpe_tables
 from model.skeleton import get_angle_nodes
 from model.windows import INPUT_FRAMES, protocol_windows
 
@@ -56,7 +56,8 @@ def scorer(spec: DatasetSpec, representation: Representation) -> Scorer:
         future = truth[:, observed:]
         positions = [forward_kinematics(r.reshape(-1, r.shape[-1]), skeleton).reshape(*r.shape[:2], -1, 3)
                      for r in (full, future)]
-        return {"mae": euler_mae_per_frame(full, future), "mae_wrapped": euler_mae_per_frame(full, future, wrap=True),
+        differences = euler_differences(full, future)  # the Euler conversion once, for both MAEs
+        return {"mae": mae_of_differences(differences), "mae_wrapped": mae_of_differences(differences, wrap=True),
                 "fk": mpjpe_per_frame(*positions)}
     return Scorer(lambda windows, k: rows(windows)[:, :k, dims], score_angles)
 

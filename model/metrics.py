@@ -40,20 +40,30 @@ def mpjpe_tables(predicted_used: np.ndarray, target_full: np.ndarray, skeleton: 
     }
 
 
-def euler_mae_per_frame(predicted_expmap: np.ndarray, target_expmap: np.ndarray, wrap: bool = False) -> np.ndarray:
-    """(windows, frames, values) exp-map rows -> (frames,) MAE in radians, as Martinez et al. (2017) and LTD:
-    every rotation to Euler angles, the global dims (0:6) zeroed, the dims a window's true future moves in
-    (std > 1e-4) kept, the Euclidean norm over them per frame, the mean over windows.
-
-    The literature subtracts the angles as numbers, so an angle just under pi against one just over -pi counts
-    as about 2 pi. `wrap` takes each difference on the circle instead, in [-pi, pi): a diagnostic that shows
-    when one such crossing decides a comparison; the literature's value is the default."""
+def euler_differences(predicted_expmap: np.ndarray, target_expmap: np.ndarray) -> np.ndarray:
+    """(windows, frames, values) exp-map rows -> the Euler-angle differences the literature's MAE is taken over
+    (Martinez et al. 2017, LTD): every rotation to Euler angles, the global dims (0:6) zeroed, only the dims a
+    window's true future moves in (std > 1e-4) kept, the others zero."""
     predicted = expmap_rows_to_euler(np.asarray(predicted_expmap, np.float64))
     target = expmap_rows_to_euler(np.asarray(target_expmap, np.float64))
     predicted[..., :6] = 0.0
     target[..., :6] = 0.0
     moving = target.std(axis=1, keepdims=True) > 1e-4
-    difference = predicted - target
+    return (predicted - target) * moving
+
+
+def mae_of_differences(differences: np.ndarray, wrap: bool = False) -> np.ndarray:
+    """euler_differences -> (frames,) MAE in radians: the Euclidean norm over the dims per frame, the mean over
+    windows.
+
+    The literature subtracts the angles as numbers, so an angle just under pi against one just over -pi counts
+    as about 2 pi. `wrap` takes each difference on the circle instead, in [-pi, pi): a diagnostic that shows
+    when one such crossing decides a comparison; the literature's value is the default."""
     if wrap:
-        difference = (difference + np.pi) % (2 * np.pi) - np.pi
-    return np.sqrt(((difference * moving) ** 2).sum(axis=-1)).mean(axis=0)
+        differences = (differences + np.pi) % (2 * np.pi) - np.pi
+    return np.sqrt((differences ** 2).sum(axis=-1)).mean(axis=0)
+
+
+def euler_mae_per_frame(predicted_expmap: np.ndarray, target_expmap: np.ndarray, wrap: bool = False) -> np.ndarray:
+    """(windows, frames, values) exp-map rows -> (frames,) Euler MAE in radians (mae_of_differences)."""
+    return mae_of_differences(euler_differences(predicted_expmap, target_expmap), wrap)

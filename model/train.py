@@ -161,6 +161,7 @@ def schedule_factor(kind: str, step: int, steps_per_epoch: int, args: argparse.N
 # The selection metric per representation: used-joint MPJPE (mm) or Euler MAE (rad); and the 32-joint one logged
 SELECTED = {"positions": "used", "expmap": "mae"}
 LOGGED = {"positions": "full", "expmap": "mae"}
+VALIDATION_KEY = {"positions": "val_mpjpe_mm", "expmap": "val_mae_rad"}  # the log's field; its unit names the loss's
 
 
 def validation_score(results: dict, protocol: str, representation: str = "positions") -> float:
@@ -353,7 +354,7 @@ class Run:
             state = None
             self.config, self.preset, initial = _network(args, spec)
         self.representation = representation = self.config.representation
-        self.loss_label = "loss_mm" if representation == "positions" else "loss_rad"
+        self.loss_label = "loss_" + VALIDATION_KEY[representation].rsplit("_", 1)[1]
         if representation == "expmap" and args.mirror:
             raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
         train_sequences, self.val_sequences = _sequences(args, spec, representation)
@@ -410,9 +411,9 @@ class Run:
         torch.set_num_threads(max(1, self.args.threads))
         results, score = self._validate(self.evaluated)
         seconds = self.elapsed_before + time.monotonic() - self.started
-        key = "val_mpjpe_mm" if self.representation == "positions" else "val_mae_rad"
+        key = VALIDATION_KEY[self.representation]
         record = {"epoch": progress.epoch,
-                  "train_loss_" + key.rsplit("_", 1)[1]: progress.loss_total / max(progress.windows, 1), key: score,
+                  "train_" + self.loss_label: progress.loss_total / max(progress.windows, 1), key: score,
                   "val_by_ms": results[self.spec.validation_protocol]["average"]["model"][LOGGED[self.representation]],
                   "lr": self.optimizer.param_groups[0]["lr"],
                   "seconds": round(seconds, 1), "complete": progress.next_batch >= self.steps_per_epoch}
