@@ -77,7 +77,9 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(f"{args.angle_model} predicts {representation}, not joint angles")
     print(table_i(angles, args.angle_model.stem))
     if args.position_model:
-        positions, _ = scores(args.position_model, args.folder, args.data_root)
+        positions, position_representation = scores(args.position_model, args.folder, args.data_root)
+        if position_representation != "positions":
+            raise SystemExit(f"{args.position_model} predicts {position_representation}, not joint positions")
         print(fk_beside_positions(angles, args.angle_model.stem, positions, args.position_model.stem))
 
 
