@@ -25,15 +25,19 @@ MS = (80, 160, 320, 400)
 MAIN_ACTIONS = ("walking", "eating", "smoking", "discussion")
 PAPER_AVERAGE_MAE = (0.26, 0.49, 0.81, 0.92)  # Zhou et al., Table I, "ours", 15-action average on S5
 PROTOCOLS = ("srnn8", "256")
+REPRESENTATION_NAMES = {"expmap": "joint angles", "positions": "joint positions"}
 
 
-def scores(path: Path, folder: str, data_root: Path | None) -> tuple[dict, str]:
-    """({protocol: {action: entry}}, representation) of one model on `folder`, at 10 frames."""
+def scores(path: Path, representation: str, folder: str, data_root: Path | None) -> dict:
+    """{protocol: {action: entry}} of one model on `folder`, at 10 frames; refused before any data is loaded
+    unless the model predicts `representation`."""
     predict, about = load_predictor(path)
-    representation = about.get("representation", "positions")
+    predicted = about.get("representation", "positions")
+    if predicted != representation:
+        raise SystemExit(f"{path} predicts {predicted}, not {REPRESENTATION_NAMES[representation]}")
     spec = get_dataset("h36m")
     sequences = load_sequences(spec, [folder], data_root, representation=representation)
-    return evaluate(predict, spec, sequences, 10, PROTOCOLS, representation=representation), representation
+    return evaluate(predict, spec, sequences, 10, PROTOCOLS, representation=representation)
 
 
 def cells(entry: dict, metric: str, digits: int) -> str:
@@ -72,14 +76,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--folder", default="S11")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
-    angles, representation = scores(args.angle_model, args.folder, args.data_root)
-    if representation != "expmap":
-        raise SystemExit(f"{args.angle_model} predicts {representation}, not joint angles")
+    angles = scores(args.angle_model, "expmap", args.folder, args.data_root)
     print(table_i(angles, args.angle_model.stem))
     if args.position_model:
-        positions, position_representation = scores(args.position_model, args.folder, args.data_root)
-        if position_representation != "positions":
-            raise SystemExit(f"{args.position_model} predicts {position_representation}, not joint positions")
+        positions = scores(args.position_model, "positions", args.folder, args.data_root)
         print(fk_beside_positions(angles, args.angle_model.stem, positions, args.position_model.stem))
 
 
