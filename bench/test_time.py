@@ -9,6 +9,9 @@ with its mirrored forecast of the mirrored poses (what `mgcn-export --mirror-ave
 Models may be .onnx files or checkpoints. srnn8 and 256 windows, 32-joint MPJPE in mm. A variant of k models
 costs k forward passes, twice that mirrored: its batch-1 time is about that multiple of one model's
 (`bench/predictor.py`).
+
+`--against VARIANT` also scores that variant (the shipped default, say) and says, for each of the others,
+whether it is better at every horizon of every protocol, the rule a new default must pass, and where not.
 """
 
 from __future__ import annotations
@@ -42,23 +45,44 @@ def variant(text: str, mirror: Mirror) -> tuple[Predictor, int]:
     return (lambda observed: 0.5 * (mean(observed) + flip(mean(flip(observed))))), horizon
 
 
+Scores = dict[str, dict[int, float]]  # protocol -> horizon (ms) -> mean MPJPE (mm)
+
+
+def not_better(candidate: Scores, reference: Scores) -> list[str]:
+    """The horizons of the reference's protocols where the candidate is not strictly better: empty when it
+    passes the every-horizon rule. A horizon the candidate does not forecast counts as not better."""
+    misses = []
+    for protocol, horizons in reference.items():
+        for ms, value in horizons.items():
+            score = candidate.get(protocol, {}).get(ms)
+            if score is None or score >= value:
+                misses.append(f"{protocol} {ms} ms" + ("" if score is None else f" ({score - value:+.2f})"))
+    return misses
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("variants", nargs="+")
     parser.add_argument("--protocols", nargs="+", default=["srnn8", "256"])
+    parser.add_argument("--against", help="a variant to hold the others to the every-horizon rule against")
     args = parser.parse_args()
     spec = get_dataset("h36m")
     sequences = load_sequences(spec, ["S11"], default_data_root())
     mirror = Mirror(spec.skeleton)
     print("| variant | protocol | " + " | ".join(f"{ms} ms" for ms in HORIZONS_MS) + " |\n|---|---|"
           + "---|" * len(HORIZONS_MS))
-    for text in args.variants:
+    scored: dict[str, Scores] = {}
+    for text in dict.fromkeys(args.variants + ([args.against] if args.against else [])):
         predict, horizon = variant(text, mirror)
         results = evaluate(predict, spec, sequences, horizon, tuple(args.protocols))
-        for protocol in args.protocols:
-            average = results[protocol]["average"]["model"]["full"]
+        scored[text] = {protocol: results[protocol]["average"]["model"]["full"] for protocol in args.protocols}
+        for protocol, average in scored[text].items():
             cells = [f"{average[ms]:.2f}" if ms in average else "–" for ms in HORIZONS_MS]
             print(f"| {text} | {protocol} | " + " | ".join(cells) + " |", flush=True)
+    for text in (name for name in scored if args.against and name != args.against):
+        misses = not_better(scored[text], scored[args.against])
+        print(f"{text} against {args.against}: "
+              + ("better at every horizon" if not misses else "not better at " + ", ".join(misses)))
 
 
 if __name__ == "__main__":
