@@ -79,10 +79,11 @@ def main() -> None:
         for protocol, average in scored[text].items():
             cells = [f"{average[ms]:.2f}" if ms in average else "–" for ms in HORIZONS_MS]
             print(f"| {text} | {protocol} | " + " | ".join(cells) + " |", flush=True)
-    for text in (name for name in scored if args.against and name != args.against):
-        misses = not_better(scored[text], scored[args.against])
-        print(f"{text} against {args.against}: "
-              + ("better at every horizon" if not misses else "not better at " + ", ".join(misses)))
+    if args.against:
+        for text in (name for name in scored if name != args.against):
+            misses = not_better(scored[text], scored[args.against])
+            print(f"{text} against {args.against}: "
+                  + ("better at every horizon" if not misses else "not better at " + ", ".join(misses)))
 
 
 if __name__ == "__main__":
