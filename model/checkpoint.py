@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import io
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -18,7 +18,8 @@ from model.presets import MGCNConfig, make_config
 def read_checkpoint(path: Path) -> tuple[MGCNConfig, dict]:
     """A checkpoint's network config and its whole saved state (weights, and for last.pt what resuming needs)."""
     state = torch.load(path, map_location="cpu", weights_only=False)
-    return make_config("paper", **state["config"]), state
+    config = make_config("paper", **state["config"])
+    return config, without_cancelled_biases(MGCN(config), state)
 
 
 def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
@@ -27,6 +28,53 @@ def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
     network = MGCN(config)
     network.load_state_dict(state["model"])
     return network.eval(), state
+
+
+def without_cancelled_biases(network: MGCN, state: dict) -> dict:
+    """A checkpoint saved before the network lost its three kinds of bias that got no gradient, in today's
+    layout with the same forecasts (to float rounding), so that old runs still score, export and resume.
+
+    Batch norm cancels a graph convolution's bias, and the bias of the STM that feeds an encoding graph
+    convolution: in eval mode both only offset the running mean, so they are folded into it. The last bias of
+    an attention block's source embedding adds the same score to a whole softmax row: it is dropped. The
+    optimiser's per-parameter state, kept by position, loses the same entries.
+    """
+    names = network.state_dict().keys()
+    layouts = [key for key in ("model", "training_model") if state.get(key) is not None]
+    if all(state[key].keys() == names for key in layouts):
+        return state
+    buffers = {name for name, _ in network.named_buffers()}
+    old_parameters = [name for name in state.get("training_model") or state["model"] if name not in buffers]
+    upgraded = {**state, **{key: _fold_cancelled_biases(state[key], names) for key in layouts}}
+    if "optimizer" in state:
+        kept = [old_parameters.index(name) for name, _ in network.named_parameters()]
+        optimizer = state["optimizer"]
+        upgraded["optimizer"] = {
+            "state": {new: optimizer["state"][old] for new, old in enumerate(kept) if old in optimizer["state"]},
+            "param_groups": [{**group, "params": list(range(len(kept)))} for group in optimizer["param_groups"]],
+        }
+    return upgraded
+
+
+def _fold_cancelled_biases(weights: dict, names: Iterable[str]) -> dict:
+    weights = dict(weights)
+
+    def offset_running_mean(layer: str, shift: torch.Tensor) -> None:  # shift: (nodes, features)
+        key = f"{layer}.norm.running_mean"
+        weights[key] = weights[key] - shift.reshape(-1)  # batch norm's channels run node by node
+
+    for name in [name for name in weights if name not in names]:
+        bias = weights.pop(name)
+        if name.endswith(".conv.bias"):
+            layer = name.removesuffix(".conv.bias")
+            offset_running_mean(layer, bias.expand(weights[f"{layer}.conv.adjacency"].shape[0], -1))
+        elif name.startswith("stm.down.") and name.endswith(".b_out"):
+            layer = f"encode.{name.split('.')[2]}"
+            adjacency, weight = weights[f"{layer}.conv.adjacency"], weights[f"{layer}.conv.weight"]
+            offset_running_mean(layer, adjacency @ (bias * weight.sum(0)))
+        elif ".source_embedding." not in name:
+            raise ValueError(f"checkpoint weight {name} is not one of the biases this network no longer has")
+    return weights
 
 
 def torch_predictor(model: torch.nn.Module, device: torch.device,

@@ -46,7 +46,7 @@ def forward_passes(network: Network) -> int:
 
 
 class FoldedNorm(nn.Module):
-    """Inference-time batch norm (and the preceding bias) as one per-(node, feature) scale and shift."""
+    """Inference-time batch norm as one per-(node, feature) scale and shift."""
 
     def __init__(self, scale: torch.Tensor, shift: torch.Tensor) -> None:
         super().__init__()
@@ -58,12 +58,11 @@ class FoldedNorm(nn.Module):
 
 
 def _fold_norm(layer: GraphConvLayer) -> None:
-    """Replaces a layer's batch norm by its running-statistics affine map, with the conv bias folded in."""
+    """Replaces a layer's batch norm by its running-statistics affine map."""
     norm = layer.norm
-    features = layer.conv.bias.numel()
+    features = layer.conv.weight.shape[1]
     scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-    shift = norm.bias + (layer.conv.bias.repeat(scale.numel() // features) - norm.running_mean) * scale
-    layer.conv.bias = None  # folded into the shift: no zero-add left in the exported graph
+    shift = norm.bias - norm.running_mean * scale
     layer.norm = FoldedNorm(scale.detach().view(-1, features).clone(), shift.detach().view(-1, features).clone())
 
 

@@ -41,14 +41,14 @@ def _coordinate_nodes(joint_positions: tuple[int, ...]) -> list[int]:
 
 
 class GraphConv(nn.Module):
-    """y = A (x W) + b with a learnable dense adjacency A over the nodes."""
+    """y = A (x W) [+ b] with a learnable dense adjacency A over the nodes."""
 
-    def __init__(self, nodes: int, in_features: int, out_features: int) -> None:
+    def __init__(self, nodes: int, in_features: int, out_features: int, bias: bool = True) -> None:
         super().__init__()
         bound = 1.0 / math.sqrt(out_features)
         self.weight = nn.Parameter(torch.empty(in_features, out_features).uniform_(-bound, bound))
         self.adjacency = nn.Parameter(torch.empty(nodes, nodes).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(out_features).uniform_(-bound, bound)) if bias else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return node_matmul(self.adjacency, x @ self.weight, self.bias)
@@ -66,7 +66,8 @@ class GraphConvLayer(nn.Module):
 
     def __init__(self, nodes: int, in_features: int, out_features: int, dropout: float) -> None:
         super().__init__()
-        self.conv = GraphConv(nodes, in_features, out_features)
+        # no bias: batch norm subtracts each (node, feature)'s batch mean, so a bias would get no gradient
+        self.conv = GraphConv(nodes, in_features, out_features, bias=False)
         self.norm = NodeFeatureBatchNorm(nodes * out_features)
         self.dropout = Dropout(dropout)
 
@@ -97,7 +98,8 @@ class ComponentMLP(nn.Module):
     component) and splitting (component -> joints).
     """
 
-    def __init__(self, source_nodes: int, target_nodes: int, groups: Groups, hidden: int) -> None:
+    def __init__(self, source_nodes: int, target_nodes: int, groups: Groups, hidden: int,
+                 output_bias: bool = True) -> None:
         super().__init__()
         mask_in = torch.zeros(len(groups) * hidden, source_nodes)
         mask_out = torch.zeros(target_nodes, len(groups) * hidden)
@@ -110,7 +112,7 @@ class ComponentMLP(nn.Module):
         self.w_in = nn.Parameter((torch.rand_like(mask_in) * 2 - 1) / fan_in.sqrt() * mask_in)
         self.b_in = nn.Parameter(torch.zeros(len(groups) * hidden, 1))
         self.w_out = nn.Parameter((torch.rand_like(mask_out) * 2 - 1) / math.sqrt(hidden) * mask_out)
-        self.b_out = nn.Parameter(torch.zeros(target_nodes, 1))
+        self.b_out = nn.Parameter(torch.zeros(target_nodes, 1)) if output_bias else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (batch, source_nodes, features)
         hidden = tanh(node_matmul(self.w_in * self.mask_in, x, self.b_in))
@@ -169,14 +171,18 @@ class SingleScaleTransform(nn.Module):
             for scale, groups in layout.components.items()
         }
 
-        def component_map(source_axes: list[int], target_axes: list[int], groups: Groups) -> nn.Module:
+        def component_map(source_axes: list[int], target_axes: list[int], groups: Groups,
+                          output_bias: bool) -> nn.Module:
             if config.stm == "mean":
                 return ComponentMean(groups, source_axes, target_axes)
-            return ComponentMLP(len(source_axes), len(target_axes), groups, config.stm_hidden)
+            return ComponentMLP(len(source_axes), len(target_axes), groups, config.stm_hidden, output_bias)
 
         component_axes = {s: [0, 1, 2] * len(g) for s, g in down.items()}
-        self.down = nn.ModuleDict({s: component_map(layout.axes, component_axes[s], g) for s, g in down.items()})
-        self.up = nn.ModuleDict({s: component_map(component_axes[s], layout.axes, [(t, src) for src, t in g])
+        # `down` feeds a graph convolution and batch norm, which cancels a per-node bias: it gets none
+        self.down = nn.ModuleDict({s: component_map(layout.axes, component_axes[s], g, output_bias=False)
+                                   for s, g in down.items()})
+        self.up = nn.ModuleDict({s: component_map(component_axes[s], layout.axes, [(t, src) for src, t in g],
+                                                  output_bias=True)
                                  for s, g in down.items()})
 
     def scales(self, coefficients: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -184,9 +190,9 @@ class SingleScaleTransform(nn.Module):
         return {"s1": coefficients, **{s: self.down[s](coefficients) for s in ("s2", "s3")}}
 
 
-def _mlp(features: int, hidden: int) -> nn.Sequential:
+def _mlp(features: int, hidden: int, output_bias: bool = True) -> nn.Sequential:
     return nn.Sequential(nn.Linear(features, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
-                         nn.Linear(hidden, features))
+                         nn.Linear(hidden, features, bias=output_bias))
 
 
 def _rowwise(mlp: nn.Module, x: torch.Tensor) -> torch.Tensor:
@@ -200,7 +206,8 @@ class CrossScaleBlock(nn.Module):
     def __init__(self, features: int, hidden: int) -> None:
         super().__init__()
         self.target_embedding = _mlp(features, hidden)
-        self.source_embedding = _mlp(features, hidden)
+        # no output bias: h_t . b is the same for every source node of a row, which the softmax cancels
+        self.source_embedding = _mlp(features, hidden, output_bias=False)
 
     def attention(self, target: torch.Tensor, source: torch.Tensor) -> torch.Tensor:
         """(batch, target nodes, source nodes); each row sums to one."""
@@ -292,13 +299,13 @@ class MGCN(nn.Module):
         of a metre would carry millimetres of rounding error; only the residual network runs in bf16.
         """
         with torch.autocast(observed_mm.device.type, enabled=False):
-            padded = observed_mm.float().index_select(1, self.padding) / self.unit
+            padded = observed_mm.to(self.dct.dtype).index_select(1, self.padding) / self.unit
             coefficients = node_matmul(self.dct, padded).transpose(1, 2)  # (batch, nodes, frames)
         h = self.features(coefficients)
         residual = self.decoder(h["s1"], self.stm.up["s2"](h["s2"]), self.stm.up["s3"](h["s3"]))
         with torch.autocast(observed_mm.device.type, enabled=False):
             # the global residual, then the IDCT
-            return node_matmul(self.idct, (coefficients + residual.float()).transpose(1, 2)) * self.unit
+            return node_matmul(self.idct, (coefficients + residual.to(coefficients.dtype)).transpose(1, 2)) * self.unit
 
     def forward(self, observed_mm: torch.Tensor) -> torch.Tensor:
         """(batch, input_frames, J*3) mm -> (batch, horizon, J*3) mm: the contract export and service rely on."""

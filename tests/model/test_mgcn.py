@@ -162,11 +162,14 @@ def test_dropout_makes_training_mode_stochastic_and_eval_mode_not():
 
 @pytest.mark.parametrize("overrides", [{}, *ABLATIONS], ids=["full", "mean-stm", "no-cs-b", "parallel"])
 def test_gradients_reach_every_parameter(overrides):
-    network = build_model("small", **overrides)
-    loss = network.forward_sequence(observed_poses(8)).square().mean()
+    """In float64, where a gradient that is zero in exact arithmetic (a bias that batch norm or a softmax
+    cancels) comes out about 1e-21 of the largest one and the smallest real one about 1e-7."""
+    network = build_model("small", **overrides).double()
+    loss = network.forward_sequence(observed_poses(8).double()).square().mean()
     loss.backward()
+    largest = max(parameter.grad.abs().max() for parameter in network.parameters())
     for name, parameter in network.named_parameters():
-        assert parameter.grad is not None and parameter.grad.abs().sum() > 0, name
+        assert parameter.grad is not None and parameter.grad.abs().max() > 1e-12 * largest, name
 
 
 def test_dct_inside_the_network_is_the_orthonormal_dct_ii():

@@ -1,0 +1,90 @@
+"""Checkpoints saved before the network lost its cancelled biases still score, export and resume."""
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from model import build_model
+from model.checkpoint import load_checkpoint, without_cancelled_biases
+from model.export import parity_error
+from model.training import make_optimizer
+from tests.conftest import BUNDLED_MODELS
+from tests.model.test_mgcn import observed_poses
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def test_a_checkpoint_of_the_old_layout_forecasts_what_its_shipped_export_does():
+    """The shipped 10-frame model was exported from this run's best.pt while the network still had the
+    biases; leaving out the STM fold alone moves its forecasts by 184 mm."""
+    network, _ = load_checkpoint(REPO / "checkpoints/h36m-fd96-t10-phases2/best.pt")
+    observed = np.random.default_rng(0).normal(scale=200, size=(6, 10, 66)).cumsum(axis=1)
+    assert parity_error(network, BUNDLED_MODELS / "h36m-small-t10.onnx", observed) < 0.01
+
+
+def _cancelled_bias(name: str, weights: dict, generator: torch.Generator) -> tuple[str, torch.Tensor] | None:
+    """The bias the old network registered right after this parameter, if any, with a value for it."""
+    if name.endswith(".conv.adjacency") and name.replace(".conv.adjacency", ".norm.running_mean") in weights:
+        return name.replace("adjacency", "bias"), torch.randn(weights[name.replace("adjacency", "weight")].shape[1],
+                                                             generator=generator)
+    if ".source_embedding." in name and name.endswith(".4.weight"):
+        return name.replace("weight", "bias"), torch.randn(weights[name].shape[0], generator=generator)
+    if name.startswith("stm.down.") and name.endswith(".w_out"):  # zero: the real-checkpoint test folds it
+        return name.replace("w_out", "b_out"), torch.zeros(weights[name].shape[0], 1)
+    return None
+
+
+def _old_layout(network: torch.nn.Module, optimizer: torch.optim.Optimizer) -> dict:
+    """A resumable state as the network of before saved it: each cancelled bias in its place, a graph
+    convolution's bias offsetting its batch norm's running mean, and Adam state for every old parameter."""
+    generator = torch.Generator().manual_seed(0)
+    weights, slots = network.state_dict(), optimizer.state_dict()["state"]
+    parameter_index = {name: i for i, (name, _) in enumerate(network.named_parameters())}
+    old_weights, old_slots = {}, []
+    for name, value in weights.items():
+        old_weights[name] = value.clone()
+        if name not in parameter_index:
+            continue
+        old_slots.append(slots[parameter_index[name]])
+        cancelled = _cancelled_bias(name, weights, generator)
+        if cancelled is not None:
+            bias_name, bias = cancelled
+            old_weights[bias_name] = bias
+            old_slots.append({key: slot if key == "step" else torch.ones(bias.shape)
+                              for key, slot in slots[parameter_index[name]].items()})
+    for name, bias in list(old_weights.items()):
+        if name.endswith(".conv.bias"):
+            mean = name.replace(".conv.bias", ".norm.running_mean")
+            old_weights[mean] = (weights[mean].view(-1, bias.numel()) + bias).reshape(-1)
+    group = optimizer.state_dict()["param_groups"][0]
+    return {"model": old_weights, "training_model": old_weights,
+            "optimizer": {"state": dict(enumerate(old_slots)),
+                          "param_groups": [{**group, "params": list(range(len(old_slots)))}]}}
+
+
+def test_an_old_layout_resumable_state_comes_back_as_it_was_before_the_biases_went_in():
+    torch.manual_seed(0)
+    network = build_model("small").train()
+    optimizer = make_optimizer(network, 1e-3)
+    network.forward_sequence(observed_poses(8)).square().mean().backward()
+    optimizer.step()
+    old = _old_layout(network, optimizer)
+    assert len(old["optimizer"]["state"]) > len(optimizer.state_dict()["state"])
+
+    upgraded = without_cancelled_biases(network, old)
+    for key in ("model", "training_model"):
+        assert upgraded[key].keys() == network.state_dict().keys()
+        for name, value in network.state_dict().items():
+            torch.testing.assert_close(upgraded[key][name], value, msg=name)
+    resumed = make_optimizer(network, 1e-3)
+    resumed.load_state_dict(upgraded["optimizer"])
+    for parameter in network.parameters():
+        for key, slot in optimizer.state[parameter].items():
+            assert torch.equal(resumed.state[parameter][key], slot)
+
+
+def test_a_checkpoint_in_todays_layout_is_left_as_it_is():
+    network = build_model("small")
+    state = {"model": network.state_dict()}
+    assert without_cancelled_biases(network, state) is state
