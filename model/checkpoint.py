@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import io
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable, Collection
 
 import numpy as np
 import torch
@@ -17,17 +17,22 @@ from model.presets import MGCNConfig, make_config
 
 def read_checkpoint(path: Path) -> tuple[MGCNConfig, dict]:
     """A checkpoint's network config and its whole saved state (weights, and for last.pt what resuming needs)."""
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    config = make_config("paper", **state["config"])
-    return config, without_cancelled_biases(MGCN(config), state)
+    network, state = _read(path)
+    return network.config, state
 
 
 def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
     """The network of a checkpoint in eval mode (the weights it was selected with), and its saved state."""
-    config, state = read_checkpoint(path)
-    network = MGCN(config)
+    network, state = _read(path)
     network.load_state_dict(state["model"])
     return network.eval(), state
+
+
+def _read(path: Path) -> tuple[MGCN, dict]:
+    """A freshly initialised network of the checkpoint's config, and the saved state in its layout."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    network = MGCN(make_config("paper", **state["config"]))
+    return network, without_cancelled_biases(network, state)
 
 
 def without_cancelled_biases(network: MGCN, state: dict) -> dict:
@@ -44,10 +49,11 @@ def without_cancelled_biases(network: MGCN, state: dict) -> dict:
     if all(state[key].keys() == names for key in layouts):
         return state
     buffers = {name for name, _ in network.named_buffers()}
-    old_parameters = [name for name in state.get("training_model") or state["model"] if name not in buffers]
+    old_position = {name: position for position, name in
+                    enumerate(name for name in state.get("training_model") or state["model"] if name not in buffers)}
     upgraded = {**state, **{key: _fold_cancelled_biases(state[key], names) for key in layouts}}
     if "optimizer" in state:
-        kept = [old_parameters.index(name) for name, _ in network.named_parameters()]
+        kept = [old_position[name] for name, _ in network.named_parameters()]
         optimizer = state["optimizer"]
         upgraded["optimizer"] = {
             "state": {new: optimizer["state"][old] for new, old in enumerate(kept) if old in optimizer["state"]},
@@ -56,7 +62,7 @@ def without_cancelled_biases(network: MGCN, state: dict) -> dict:
     return upgraded
 
 
-def _fold_cancelled_biases(weights: dict, names: Iterable[str]) -> dict:
+def _fold_cancelled_biases(weights: dict, names: Collection[str]) -> dict:
     weights = dict(weights)
 
     def offset_running_mean(layer: str, shift: torch.Tensor) -> None:  # shift: (nodes, features)
