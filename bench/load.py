@@ -10,7 +10,10 @@
 Starts mgcn-serve itself (loopback only; with --workers N > 1 or --balancer also a redis-server, and HAProxy
 running deploy/haproxy.cfg), bounded in count and time, and stops by itself. Reports end-to-end latency
 (pose sent -> its prediction received), predictions/s, dropped and late predictions, errors, and the RSS and
-CPU time of every serving process together (workers, replicas, balancer, Redis).
+CPU time of every serving process together (workers, replicas, balancer, Redis). That CPU is split into the
+processes' main threads (mgcn-serve's event loop; also Redis' and HAProxy's where they run) and their other
+threads (mgcn-serve's inference lanes), per pose and per prediction, so a run shows whether the serving code
+or the model is what fills the cores.
 """
 
 from __future__ import annotations
@@ -131,11 +134,28 @@ def process_stats(pids: list[int]) -> tuple[float, float]:
         try:
             rss_kb += next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
                            if line.startswith("VmRSS"))
-            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            ticks += int(fields[11]) + int(fields[12])
+            ticks += _cpu_ticks(Path(f"/proc/{pid}/stat"))
         except (FileNotFoundError, StopIteration):  # a process that ended meanwhile
             continue
     return rss_kb / 1024, ticks / os.sysconf("SC_CLK_TCK")
+
+
+def main_thread_cpu_seconds(pids: list[int]) -> float:
+    """User+system CPU seconds of the processes' main threads only. In mgcn-serve that is the event loop
+    (receiving, validating, batching, encoding, sending); its other threads are the inference lanes, so
+    the difference from process_stats' CPU is the model's own share."""
+    ticks = 0
+    for pid in pids:
+        try:
+            ticks += _cpu_ticks(Path(f"/proc/{pid}/task/{pid}/stat"))
+        except FileNotFoundError:
+            continue
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_ticks(stat: Path) -> int:
+    fields = stat.read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
 
 
 async def stream_session(port: int, card: ModelCard, duration: float, stats: dict, start_at: float) -> None:
@@ -197,6 +217,7 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
              "http_errors": 0, "rss_mib": []}
     pids = deployment.pids()
     rss_start, cpu_start = process_stats(pids)
+    loop_cpu_start = main_thread_cpu_seconds(pids)
     client_cpu_start = _own_cpu_seconds()
     start = time.perf_counter() + 0.5
 
@@ -213,6 +234,7 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
     await asyncio.gather(*tasks)
     sampler.cancel()
     rss_end, cpu_end = process_stats(pids)
+    loop_cpu = main_thread_cpu_seconds(pids) - loop_cpu_start
     client_cpu = _own_cpu_seconds() - client_cpu_start
     for message in sorted(stats.get("error_messages", ()))[:5]:
         print("server said:", message, file=sys.stderr)
@@ -229,6 +251,9 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
         "rss_start_mib": round(rss_start, 1), "rss_end_mib": round(rss_end, 1), "rss_samples_mib": stats["rss_mib"],
         "server_cpu_us_per_message": 1e6 * (cpu_end - cpu_start) / max(messages, 1),
         "server_cores": (cpu_end - cpu_start) / duration, "load_client_cores": client_cpu / duration,
+        # where the server's CPU went: main threads (the event loops) against the rest (the inference lanes)
+        "event_loop_cores": loop_cpu / duration, "event_loop_cpu_us_per_pose": 1e6 * loop_cpu / max(stats["sent"], 1),
+        "other_threads_cpu_us_per_prediction": 1e6 * (cpu_end - cpu_start - loop_cpu) / max(received, 1),
     }
 
 
@@ -262,7 +287,8 @@ def print_row(r: dict) -> None:
     print(f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
           f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
           f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} | {r['server_cores']:.2f} | "
-          f"{r['load_client_cores']:.2f} |", flush=True)
+          f"{r['event_loop_cores']:.2f} | {r['event_loop_cpu_us_per_pose']:.0f} | "
+          f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} |", flush=True)
 
 
 def main() -> None:
@@ -291,7 +317,9 @@ def main() -> None:
     results = []
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
-              "server CPU us/message | server cores | load client cores |\n|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+              "server CPU us/message | server cores | of which event loops | event loop us/pose | "
+              "inference lanes us/prediction | load client cores |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         for _ in range(max(1, args.repeats)):
             for sessions in args.sweep or [args.sessions]:
                 result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,

@@ -31,3 +31,6 @@ def test_a_few_streaming_sessions_get_their_predictions_without_errors(tmp_path,
     assert run["errors"] == 0 and run["http_errors"] == 0 and run["http_requests"] > 0
     assert run["received"] >= 0.9 * run["expected"] > 0
     assert run["p99_ms"] < 1000 and run["rss_end_mib"] < 1024 * (1 + len(needs))
+    # the server's CPU splits into its event loops and its inference lanes, and both did work
+    assert 0 < run["event_loop_cores"] < run["server_cores"]
+    assert run["event_loop_cpu_us_per_pose"] > 0 and run["other_threads_cpu_us_per_prediction"] > 0
