@@ -4,8 +4,10 @@ and a binary websocket stream's round trip, against a real mgcn-serve on loopbac
     python bench/single_stream.py --requests 2000 --json bench/results/single_stream.json
 
 The server's overhead is its reported latency minus the bare onnxruntime call at batch 1 (the same model,
-session options and thread count as the service). The bare call is timed twice: back to back, as the HTTP
-requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines measured here a
+session options and thread count as the service). Each answer's Server-Timing header also gives the server's
+own model call, timed in its inference lane, so the overhead is reported a second way: latency minus that
+request's own call, which the idle-core penalty below does not enter. The bare call is timed twice: back to
+back, as the HTTP requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines measured here a
 call after 10 ms idle took about twice as long as a back-to-back one (its code and weights leave the caches
 while the core idles), so the stream's round trip is judged against the paced call.
 """
@@ -57,17 +59,21 @@ def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[flo
             median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats))
 
 
-def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float]:
-    """(round trip p50, server-reported latency p50) of POST /v1/predict, keep-alive."""
+def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float, float]:
+    """p50s of POST /v1/predict, keep-alive: (round trip, server-reported latency, the server's own model call,
+    reported latency minus that request's own model call), the last two from its Server-Timing header."""
     body = {"poses": window.reshape(10, -1, 3).tolist(), "model": model_name, "horizon": 10}
-    round_trips, reported = [], []
+    round_trips, reported, model_calls, beside_call = [], [], [], []
     with httpx.Client(base_url=base, timeout=10) as client:
         for _ in range(repeats):
             started = time.perf_counter()
-            answer = client.post("/v1/predict", json=body).json()
+            response = client.post("/v1/predict", json=body)
             round_trips.append((time.perf_counter() - started) * 1000)
-            reported.append(answer["latency_ms"])
-    return statistics.median(round_trips), statistics.median(reported)
+            timing = dict(entry.strip().split(";dur=") for entry in response.headers["server-timing"].split(","))
+            reported.append(response.json()["latency_ms"])
+            model_calls.append(float(timing["model"]))
+            beside_call.append(float(timing["total"]) - float(timing["model"]))
+    return tuple(statistics.median(values) for values in (round_trips, reported, model_calls, beside_call))
 
 
 async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int) -> float:
@@ -99,19 +105,24 @@ def main() -> None:
     deployment = Deployment(workers=1, balancer=False, threads=None, extra_env={})
     port = deployment.start()
     try:
-        http_round_trip, http_reported = http_ms(f"http://127.0.0.1:{port}", args.model, window, args.requests)
+        http_round_trip, http_reported, server_call, beside_call = http_ms(f"http://127.0.0.1:{port}", args.model,
+                                                                          window, args.requests)
         stream = asyncio.run(stream_ms(port, args.model, window, args.requests))
     finally:
         deployment.stop()
     bare, paced, radii = bare_call_ms(args.model, window, args.requests)
     result = {"model": args.model, "bare_call_ms": bare, "paced_bare_call_ms": paced, "radii_ms": radii,
               "http_round_trip_ms": http_round_trip, "http_server_reported_ms": http_reported,
-              "server_overhead_ms": http_reported - bare, "stream_round_trip_ms": stream,
+              "server_overhead_ms": http_reported - bare, "http_server_model_call_ms": server_call,
+              "server_overhead_over_own_call_ms": beside_call, "stream_round_trip_ms": stream,
               "stream_over_paced_call_ms": stream - paced}
     print(f"| one client, {args.model} | p50 ms |\n|---|---|\n| bare onnxruntime call, batch 1 | {bare:.3f} |\n"
           f"| the same, one call every {1000 / PACE_PER_S:g} ms (paced like the stream) | {paced:.3f} |\n"
           f"| HTTP predict, round trip | {http_round_trip:.3f} |\n| HTTP predict, latency the server reports | "
-          f"{http_reported:.3f} (overhead {http_reported - bare:.3f}) |\n| websocket stream (binary), round trip | "
+          f"{http_reported:.3f} (overhead {http_reported - bare:.3f}) |\n"
+          f"| HTTP predict, the server's own model call (Server-Timing) | {server_call:.3f} |\n"
+          f"| HTTP predict, latency the server reports minus its own model call | {beside_call:.3f} |\n"
+          f"| websocket stream (binary), round trip | "
           f"{stream:.3f} (over the paced call {stream - paced:.3f}) |\n"
           f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
     if args.json:

@@ -16,6 +16,14 @@ from service.registry import LoadedModel
 
 log = logging.getLogger(__name__)
 
+@dataclass(frozen=True)
+class CallTiming:
+    """Where one window's time went in the batcher, so a response can say how much of its latency was the
+    model's own call (timed in the lane thread) and how much waiting for a lane."""
+    queue_s: float  # queued -> its batch started
+    model_s: float  # its batch's onnxruntime call
+
+
 @dataclass
 class _Pending:
     window: np.ndarray
@@ -58,8 +66,9 @@ class MicroBatcher:
             self._worker = None
         self._executor.shutdown(wait=True)
 
-    async def predict(self, windows: np.ndarray) -> np.ndarray:
-        """(n, input_frames, joints*3) float32 mm -> (n, horizon, joints*3): queued window by window."""
+    async def predict(self, windows: np.ndarray) -> tuple[np.ndarray, list[CallTiming]]:
+        """(n, input_frames, joints*3) float32 mm -> (n, horizon, joints*3) and each window's timing: queued
+        window by window."""
         if self._queue.qsize() + len(windows) > self.max_queue:
             METRICS.shed.labels(model=self.model.card.name).inc()
             raise Overloaded(f"model {self.model.card.name} has {self._queue.qsize()} windows queued; retry shortly")
@@ -72,10 +81,12 @@ class MicroBatcher:
                 await self._infer(loop, pending)
             finally:
                 self._free_lanes.release()
-            return (await pending[0].future)[None]
+            row, timing = await pending[0].future
+            return row[None], [timing]
         for item in pending:
             self._queue.put_nowait(item)
-        return np.stack(await asyncio.gather(*(item.future for item in pending)))
+        rows, timings = zip(*await asyncio.gather(*(item.future for item in pending)))
+        return np.stack(rows), list(timings)
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -104,7 +115,7 @@ class MicroBatcher:
             queue_seconds.observe(started - pending.queued_at)
         try:
             windows = np.stack([p.window for p in batch])
-            future = await loop.run_in_executor(self._executor, self.model.predict, windows)
+            future, model_s = await loop.run_in_executor(self._executor, self._timed_predict, windows)
         except Exception as error:  # an inference failure answers every caller of this batch, never the loop
             log.warning("inference failed", extra={"model": name, "error": f"{type(error).__name__}: {error}"})
             for pending in batch:
@@ -115,4 +126,10 @@ class MicroBatcher:
         METRICS.batch_size.labels(model=name).observe(len(batch))
         for pending, result in zip(batch, future):
             if not pending.future.done():  # a caller that went away has cancelled its future
-                pending.future.set_result(result)
+                pending.future.set_result((result, CallTiming(started - pending.queued_at, model_s)))
+
+    def _timed_predict(self, windows: np.ndarray) -> tuple[np.ndarray, float]:
+        """The model call and its duration, both in the lane thread (without the hops to and from it)."""
+        started = time.perf_counter()
+        result = self.model.predict(windows)
+        return result, time.perf_counter() - started

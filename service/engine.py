@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from service import angles
-from service.batcher import MicroBatcher
+from service.batcher import CallTiming, MicroBatcher
 from service.errors import InvalidPoses, UnsupportedUncertainty
 from service.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
 from service.metrics import METRICS
@@ -22,6 +22,7 @@ class Forecast:
     frames: np.ndarray  # (horizon, joints_out, 3), the client's units, layout and frame (angle models: output)
     radius: np.ndarray | None  # (horizon, joints_out), the client's units, when an uncertainty was asked
     positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's output "both"
+    timing: CallTiming | None = None  # the window's queue wait and model call in the batcher
 
     def fields(self) -> dict:
         """frames, and radius or positions where the request asked for them: the answer's JSON fields."""
@@ -85,14 +86,16 @@ class Engine:
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
                        motions: list[np.ndarray | None], uncertainty: float | None = None) -> list[Forecast]:
         """(n, input_frames, joints*3) model-frame windows -> n forecasts in the client's format."""
-        future = await self.batchers[model.card.name].predict(windows)
+        future, timings = await self.batchers[model.card.name].predict(windows)
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
         card = model.card
         if card.representation == "expmap":
-            return [self._angle_forecast(f[:horizon], fmt, card) for f in future]
+            return [replace(self._angle_forecast(f[:horizon], fmt, card), timing=timing)
+                    for f, timing in zip(future, timings)]
         radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
-        return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i])
-                for i, (f, m) in enumerate(zip(future, motions))]
+        return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i],
+                         timing=timing)
+                for i, (f, m, timing) in enumerate(zip(future, motions, timings))]
 
     @staticmethod
     def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card) -> Forecast:

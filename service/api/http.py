@@ -63,10 +63,18 @@ async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
     return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses, body.uncertainty)
 
 
-def _prediction_body(model, horizon: int, fmt: PoseFormat, started: float, **frames) -> dict:
+def _prediction_body(model, horizon: int, fmt: PoseFormat, latency_ms: float, **frames) -> dict:
     return {"model": model.card.name, "horizon": horizon, "fps": model.card.fps, "units": fmt.frames_units(model.card),
             **frames,
-            "latency_ms": logs.monotonic_ms(started)}
+            "latency_ms": latency_ms}
+
+
+def _server_timing(forecasts: list[Forecast], latency_ms: float) -> dict[str, str]:
+    """The W3C Server-Timing header: of the latency the body reports, the longest wait for a lane and the
+    longest model call among the request's windows, so a client sees what the server itself added."""
+    queue_ms = max(f.timing.queue_s for f in forecasts) * 1000
+    model_ms = max(f.timing.model_s for f in forecasts) * 1000
+    return {"Server-Timing": f"queue;dur={queue_ms:.3f}, model;dur={model_ms:.3f}, total;dur={latency_ms:.3f}"}
 
 
 @api.post("/predict", response_model=Prediction)
@@ -74,7 +82,9 @@ async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     """The next `horizon` poses after the 10 given ones."""
     started = time.perf_counter()
     model, horizon, (forecast,) = await _predict(engine, body, [body.poses])
-    return json_response(_prediction_body(model, horizon, _format(body), started, **forecast.fields()))
+    latency_ms = logs.monotonic_ms(started)
+    return json_response(_prediction_body(model, horizon, _format(body), latency_ms, **forecast.fields()),
+                         headers=_server_timing([forecast], latency_ms))
 
 
 @api.post("/predict/batch", response_model=PredictionBatch)
@@ -87,8 +97,10 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     extra = {} if body.uncertainty is None else {"radii": [f.radius for f in forecasts]}
     if body.output == "both":
         extra["positions"] = [f.positions for f in forecasts]
-    return json_response(_prediction_body(model, horizon, _format(body), started,
-                                          predictions=[f.frames for f in forecasts], **extra))
+    latency_ms = logs.monotonic_ms(started)
+    return json_response(_prediction_body(model, horizon, _format(body), latency_ms,
+                                          predictions=[f.frames for f in forecasts], **extra),
+                         headers=_server_timing(forecasts, latency_ms))
 
 
 def _session_info(view: SessionView, ttl_s: float) -> dict:
@@ -118,12 +130,13 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
     model, fmt = engine.registry.resolve(meta.model, meta.horizon), meta.pose_format
     rows, motion = engine.poses_in(body.poses, fmt, model)  # bad poses change nothing: checked before the append
     view = await engine.sessions.append(session_id, rows, motion)
-    prediction = None
-    if view.window is not None:
-        (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world],
-                                            meta.uncertainty)
-        prediction = _prediction_body(model, meta.horizon, fmt, started, **forecast.fields())
-    return json_response({"buffered": view.buffered, "prediction": prediction})
+    if view.window is None:
+        return json_response({"buffered": view.buffered, "prediction": None})
+    (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world], meta.uncertainty)
+    latency_ms = logs.monotonic_ms(started)
+    return json_response({"buffered": view.buffered,
+                          "prediction": _prediction_body(model, meta.horizon, fmt, latency_ms, **forecast.fields())},
+                         headers=_server_timing([forecast], latency_ms))
 
 
 @api.get("/sessions/{session_id}", response_model=SessionInfo)

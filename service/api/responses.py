@@ -6,6 +6,6 @@ import orjson
 from starlette.responses import Response
 
 
-def json_response(body: dict, status_code: int = 200) -> Response:
+def json_response(body: dict, status_code: int = 200, headers: dict[str, str] | None = None) -> Response:
     return Response(orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY), status_code=status_code,
-                    media_type="application/json")
+                    media_type="application/json", headers=headers)

@@ -30,7 +30,7 @@ async def predict_each(batcher: MicroBatcher, inputs: np.ndarray) -> np.ndarray:
         answers = await asyncio.gather(*(batcher.predict(window[None]) for window in inputs))
     finally:
         await batcher.stop()
-    return np.concatenate(answers)
+    return np.concatenate([rows for rows, _ in answers])
 
 
 @pytest.mark.parametrize("lanes", [1, 2])
@@ -74,13 +74,13 @@ def test_a_lone_window_runs_without_the_collector_and_a_busy_one_waits_for_it(re
 
     async def scenario() -> tuple[np.ndarray, bool]:
         try:
-            alone = await asyncio.wait_for(batcher.predict(inputs[:1]), 5)
+            alone, _ = await asyncio.wait_for(batcher.predict(inputs[:1]), 5)
             busy = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
             await asyncio.sleep(0.2)
             waiting = not busy[-1].done()  # every lane taken by the others: it is in the queue
             batcher.start()
             answers = await asyncio.wait_for(asyncio.gather(*busy), 5)
-            return np.concatenate([alone, *answers]), waiting
+            return np.concatenate([alone, *(rows for rows, _ in answers)]), waiting
         finally:
             await batcher.stop()
 
@@ -119,6 +119,35 @@ def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_a
     assert alone < 0.05 + 0.02 and sizes == [1, 1, 8]
 
 
+def test_each_answer_times_its_wait_for_a_lane_and_its_batch_model_call(registry, monkeypatch):
+    """The timing a response's Server-Timing header reports: a window that found the lane free waited for
+    nothing; windows queued behind a 50 ms call waited for it, then shared one batch's call."""
+    real_predict = LoadedModel.predict
+
+    def slow(self, batch):
+        time.sleep(0.05)
+        return real_predict(self, batch)
+
+    monkeypatch.setattr(LoadedModel, "predict", slow)
+    model, inputs = windows(registry, 5)
+
+    async def scenario():
+        batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
+        batcher.start()
+        try:
+            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
+            await asyncio.sleep(0.01)  # the lane is busy with the first: these queue behind it
+            queued = await asyncio.gather(*(batcher.predict(w[None]) for w in inputs[1:]))
+            return (await first)[1][0], [timings[0] for _, timings in queued]
+        finally:
+            await batcher.stop()
+
+    alone, behind = asyncio.run(scenario())
+    assert alone.queue_s < 0.01 and alone.model_s >= 0.05
+    assert all(t.queue_s >= 0.03 and t.model_s >= 0.05 for t in behind)
+    assert len({t.model_s for t in behind}) == 1  # one batch, one call
+
+
 def test_stop_answers_everything_already_queued(registry):
     model, inputs = windows(registry, 6)
 
@@ -128,7 +157,7 @@ def test_stop_answers_everything_already_queued(registry):
         calls = [asyncio.ensure_future(batcher.predict(window[None])) for window in inputs]
         await asyncio.sleep(0)  # queued, not yet answered
         await batcher.stop()
-        return [call.result() for call in calls]
+        return [call.result()[0] for call in calls]
 
     answers = asyncio.run(scenario())
     np.testing.assert_allclose(np.concatenate(answers), model.predict(inputs), atol=1e-3)

@@ -46,6 +46,29 @@ def test_predict_returns_the_horizon(client, horizon):
     assert body["model"].startswith("h36m")
 
 
+def server_timing(response) -> dict[str, float]:
+    """Server-Timing's entries, name -> dur (ms)."""
+    entries = (entry.strip().split(";dur=") for entry in response.headers["server-timing"].split(","))
+    return {name: float(duration) for name, duration in entries}
+
+
+def test_each_prediction_says_what_the_model_call_took_of_its_latency(client):
+    for route, payload in (("/v1/predict", {"poses": POSES.tolist(), "horizon": 25}),
+                           ("/v1/predict/batch", {"windows": [{"poses": POSES.tolist()}] * 3, "horizon": 10})):
+        response = client.post(route, json=payload)
+        timing = server_timing(response)
+        assert set(timing) == {"queue", "model", "total"} and timing["total"] == response.json()["latency_ms"]
+        assert timing["model"] > 0 and timing["queue"] >= 0
+        assert timing["model"] < timing["total"]
+    session = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
+    filling = client.post(f"/v1/sessions/{session}/poses", json={"poses": POSES[:9].tolist()})
+    assert "server-timing" not in filling.headers  # no prediction yet, nothing to time
+    full = client.post(f"/v1/sessions/{session}/poses", json={"poses": POSES[9:].tolist()})
+    timing = server_timing(full)
+    assert timing["total"] == full.json()["prediction"]["latency_ms"]
+    assert 0 < timing["queue"] + timing["model"] < timing["total"]
+
+
 def test_metres_in_metres_out(client):
     mm = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
     m = client.post("/v1/predict", json={"poses": (POSES / 1000).tolist(), "horizon": 10, "units": "m"}).json()
