@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -90,21 +90,20 @@ class Engine:
         METRICS.predictions.labels(model=model.card.name).inc(len(windows))
         card = model.card
         if card.representation == "expmap":
-            return [replace(self._angle_forecast(f[:horizon], fmt, card), timing=timing)
-                    for f, timing in zip(future, timings)]
+            return [self._angle_forecast(f[:horizon], fmt, card, timing) for f, timing in zip(future, timings)]
         radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
         return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i],
                          timing=timing)
                 for i, (f, m, timing) in enumerate(zip(future, motions, timings))]
 
     @staticmethod
-    def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card) -> Forecast:
+    def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card, timing: CallTiming) -> Forecast:
         """An angle model's answer: exp-maps, positions by forward kinematics, or both, as the client asked."""
         rows = angles.whole_rows(future, card)
         positions = None if fmt.output == "native" else angles.positions_out(rows, fmt.units, card)
         if fmt.output == "positions":
-            return Forecast(positions, None)
-        return Forecast(angles.angles_out(rows, fmt.layout, card), None, positions)
+            return Forecast(positions, None, timing=timing)
+        return Forecast(angles.angles_out(rows, fmt.layout, card), None, positions, timing)
 
     @staticmethod
     def _radii(card, windows: np.ndarray, motions: list, fmt: PoseFormat, coverage: float,
