@@ -2,16 +2,20 @@
 scored by MPJPE through forward kinematics (S11, 15-action average, 32-joint, mm), beside the paper's rows.
 
     python bench/ablation.py run --minutes 60      # trains the four variants one after another, then prints
+    python bench/ablation.py run --minutes 25 --parallel 2   # two at a time, one core each
     python bench/ablation.py table                 # the table of what was recorded
 
 Each variant: `small`, T=10, angles (`--representation expmap`), seed 0, one thread, the same wall-clock
-budget. Results go to bench/results/ablation.jsonl.
+budget. Results go to bench/results/ablation.jsonl; the table ranks the variants within each budget.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from itertools import groupby
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +40,7 @@ PROTOCOL = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--repr
 
 
 def train_and_score(name: str, overrides: list[str], minutes: float, runs: Path) -> dict:
-    out = runs / name.replace(" ", "_").replace("/", "")
+    out = runs / f"{minutes:g}min" / name.replace(" ", "_").replace("/", "")  # a budget's runs never mix
     flags = [f for o in overrides for f in ("--override", o)]
     mgcn_train(PROTOCOL + ["--max-minutes", str(minutes), "--out", str(out)] + flags)
     predict, about = load_predictor(out / "best.pt")
@@ -49,17 +53,17 @@ def train_and_score(name: str, overrides: list[str], minutes: float, runs: Path)
 
 
 def table() -> str:
-    rows = read_rows(RESULTS)
-    lines = ["| variant | ours srnn8 80 / 160 / 320 / 400 | ours 256 | paper (S5) |", "|---|---|---|---|"]
+    rows = sorted(read_rows(RESULTS), key=lambda r: r["minutes"])
+    lines = ["| variant | minutes | ours srnn8 80 / 160 / 320 / 400 | ours 256 | paper (S5) |", "|---|---|---|---|---|"]
     for row in rows:
         ours = [" / ".join(f"{row[p]['fk'][ms]:.1f}" for ms in HORIZONS) for p in ("srnn8", "256")]
         paper = " / ".join(f"{v:.1f}" for v in PAPER[row["variant"]])
-        lines.append(f"| {row['variant']} | {ours[0]} | {ours[1]} | {paper} |")
-    if rows:
-        ours_order = sorted(rows, key=lambda r: np.mean([r["256"]["fk"][ms] for ms in HORIZONS]))
-        paper_order = sorted(PAPER, key=lambda v: np.mean(PAPER[v]))
-        lines.append(f"\nranking, best first: ours (256) {[r['variant'] for r in ours_order]}; "
-                     f"paper {paper_order}")
+        lines.append(f"| {row['variant']} | {row['minutes']:g} | {ours[0]} | {ours[1]} | {paper} |")
+    paper_order = sorted(PAPER, key=lambda v: np.mean(PAPER[v]))
+    for minutes, budget in groupby(rows, key=lambda r: r["minutes"]):
+        ours_order = sorted(budget, key=lambda r: np.mean([r["256"]["fk"][ms] for ms in HORIZONS]))
+        lines.append(f"\nranking at {minutes:g} minutes, best first: ours (256) "
+                     f"{[r['variant'] for r in ours_order]}; paper {paper_order}")
     return "\n".join(lines)
 
 
@@ -69,11 +73,17 @@ def main(argv: list[str] | None = None) -> None:
     run = commands.add_parser("run", help="train and score the four variants")
     run.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of each variant")
     run.add_argument("--runs", type=Path, default=Path("runs/ablation"))
+    run.add_argument("--parallel", type=int, default=1, choices=range(1, 5), metavar="N",
+                     help="variants trained at once, one thread each (at most the cores)")
     commands.add_parser("table")
     args = parser.parse_args(argv)
     if args.command == "run":
-        for name, overrides in VARIANTS.items():
-            train_and_score(name, overrides, args.minutes, args.runs)
+        # spawned, not forked: each variant starts torch afresh in its own process
+        with ProcessPoolExecutor(args.parallel, mp_context=multiprocessing.get_context("spawn")) as pool:
+            runs = [pool.submit(train_and_score, name, overrides, args.minutes, args.runs)
+                    for name, overrides in VARIANTS.items()]
+            for run_done in runs:
+                run_done.result()  # a failed variant fails the command
     print(table())
 
 

@@ -291,6 +291,23 @@ def print_row(r: dict) -> None:
           f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} |", flush=True)
 
 
+def _setting(text: str) -> tuple[str, str]:
+    name, equals, value = text.partition("=")
+    if not equals or not name.startswith("MGCN_"):
+        raise argparse.ArgumentTypeError(f"expected MGCN_NAME=VALUE, got {text!r}")
+    return name, value
+
+
+def add_server_env_flag(parser: argparse.ArgumentParser) -> None:
+    """--server-env, shared by the benches that start a server: one MGCN_ setting a flag."""
+    parser.add_argument("--server-env", action="append", default=[], type=_setting, metavar="MGCN_X=VALUE",
+                        help="extra server settings, e.g. MGCN_MAX_BATCH=8")
+
+
+def server_env(args: argparse.Namespace) -> dict[str, str]:
+    return dict(args.server_env)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sessions", type=int, default=50)
@@ -303,16 +320,14 @@ def main() -> None:
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
     parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")
     parser.add_argument("--rss-every", type=float, default=1.0)
-    parser.add_argument("--server-env", action="append", default=[], metavar="MGCN_X=VALUE",
-                        help="extra server settings, e.g. MGCN_MAX_BATCH=8")
+    add_server_env_flag(parser)
     parser.add_argument("--workers", type=int, default=1, help="mgcn-serve --workers (more than one: with Redis)")
     parser.add_argument("--balancer", action="store_true", help="two replicas behind HAProxy (deploy/haproxy.cfg)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     duration = min(args.duration, 900.0)
     card, raw_card = read_card(args.model)
-    deployment = Deployment(args.workers, args.balancer, args.threads,
-                            dict(item.split("=", 1) for item in args.server_env))
+    deployment = Deployment(args.workers, args.balancer, args.threads, server_env(args))
     port = deployment.start()
     results = []
     try:

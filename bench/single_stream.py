@@ -29,7 +29,7 @@ import websockets
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench.load import Deployment  # noqa: E402
+from bench.load import Deployment, add_server_env_flag, server_env  # noqa: E402
 from service.registry import ModelRegistry  # noqa: E402
 from service.settings import Settings  # noqa: E402
 
@@ -100,9 +100,10 @@ def main() -> None:
     parser.add_argument("--model", default="h36m-small-t10")
     parser.add_argument("--requests", type=int, default=1000)
     parser.add_argument("--json", type=Path)
+    add_server_env_flag(parser)
     args = parser.parse_args()
     window = np.random.default_rng(0).normal(scale=300, size=(10, 66)).astype(np.float32)
-    deployment = Deployment(workers=1, balancer=False, threads=None, extra_env={})
+    deployment = Deployment(workers=1, balancer=False, threads=None, extra_env=server_env(args))
     port = deployment.start()
     try:
         http_round_trip, http_reported, server_call, beside_call = http_ms(f"http://127.0.0.1:{port}", args.model,
@@ -111,7 +112,8 @@ def main() -> None:
     finally:
         deployment.stop()
     bare, paced, radii = bare_call_ms(args.model, window, args.requests)
-    result = {"model": args.model, "bare_call_ms": bare, "paced_bare_call_ms": paced, "radii_ms": radii,
+    result = {"model": args.model, "server_env": server_env(args), "bare_call_ms": bare, "paced_bare_call_ms": paced,
+              "radii_ms": radii,
               "http_round_trip_ms": http_round_trip, "http_server_reported_ms": http_reported,
               "server_overhead_ms": http_reported - bare, "http_server_model_call_ms": server_call,
               "server_overhead_over_own_call_ms": beside_call, "stream_round_trip_ms": stream,
