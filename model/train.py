@@ -60,6 +60,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--lr-decay", type=float, default=0.96, help="step schedule: factor per --decay-every epochs")
     parser.add_argument("--decay-every", type=int, default=2)
     parser.add_argument("--clip", type=float, default=1.0, help="gradient norm clip")
+    parser.add_argument("--weight-decay", type=float, default=0.0,
+                        help="AdamW's decoupled weight decay on the weight matrices (0: plain Adam, the paper's)")
     parser.add_argument("--velocity-weight", type=float, default=0.0,
                         help="add this times the MPJPE of frame-to-frame velocities to the loss")
     parser.add_argument("--observed-weight", type=float, default=1.0,
@@ -130,8 +132,8 @@ def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
 # itself comes from the checkpoint's config; its preset arguments are restored so that the run's record, and the
 # card of a model exported from it, say how it was made).
 RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "override", "batch_size", "lr", "schedule", "lr_decay",
-                     "decay_every", "clip", "velocity_weight", "observed_weight", "reverse", "mirror", "ema", "stride",
-                     "phases", "actions", "seed", "teacher", "teacher_weight")
+                     "decay_every", "clip", "weight_decay", "velocity_weight", "observed_weight", "reverse", "mirror",
+                     "ema", "stride", "phases", "actions", "seed", "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
@@ -376,7 +378,7 @@ class Run:
                         teacher_weight=args.teacher_weight if teacher is not None else 0.0)
         self.augment = Augmenter(spec.skeleton, recipe, device)
         self.precision = resolve_precision(args.precision, device)
-        self.optimizer = make_optimizer(model, args.lr)
+        self.optimizer = make_optimizer(model, args.lr, args.weight_decay)
         batch_size = min(args.batch_size, len(self.windows))
         self.batch_size = batch_size - batch_size % replica.world
         self.steps_per_epoch = len(self.windows) // self.batch_size  # the last partial batch is dropped

@@ -223,8 +223,18 @@ class WeightAverage:
                 target.copy_(source)
 
 
-def make_optimizer(model: nn.Module, lr: float) -> torch.optim.Optimizer:
+def make_optimizer(model: nn.Module, lr: float, weight_decay: float = 0.0) -> torch.optim.Optimizer:
     """Adam, the paper's optimiser, fused into one kernel where torch has it (CPU, CUDA): the foreach form was
-    several times slower on `small`'s many small tensors, for the same update up to float rounding."""
+    several times slower on `small`'s many small tensors, for the same update up to float rounding.
+
+    With `weight_decay`, AdamW's decoupled decay (siMLPe's recipe has weight decay) shrinks the matrices
+    (weights, adjacencies, the STM maps) and leaves the vectors alone: batch norm's scales and shifts and the
+    biases, whose decay would only pull the normalisation towards zero."""
     fused = next(model.parameters()).device.type in ("cpu", "cuda")
-    return torch.optim.Adam(model.parameters(), lr=lr, fused=fused, foreach=None if fused else True)
+    options = {"lr": lr, "fused": fused, "foreach": None if fused else True}
+    if weight_decay == 0.0:
+        return torch.optim.Adam(model.parameters(), **options)
+    matrices = [p for p in model.parameters() if p.ndim >= 2]
+    vectors = [p for p in model.parameters() if p.ndim < 2]
+    return torch.optim.AdamW([{"params": matrices, "weight_decay": weight_decay},
+                              {"params": vectors, "weight_decay": 0.0}], **options)

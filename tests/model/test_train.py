@@ -71,12 +71,15 @@ def test_a_resumed_run_keeps_its_network_loss_and_the_override_that_made_it(synt
     out = tmp_path / "run"
     common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
               "--data-root", str(synthetic_root), "--out", str(out)]
-    mgcn_train(common + ["--epochs", "1", "--override", "feature_dim=32", "--observed-weight", "0"])
-    mgcn_train(common + ["--epochs", "2", "--resume"])  # neither flag on the command line
+    mgcn_train(common + ["--epochs", "1", "--override", "feature_dim=32", "--observed-weight", "0",
+                         "--weight-decay", "0.01"])
+    mgcn_train(common + ["--epochs", "2", "--resume"])  # none of these flags on the command line
     saved = torch.load(out / "last.pt", weights_only=False)
     assert saved["epoch"] == 2 and saved["config"]["feature_dim"] == 32
     assert saved["args"]["override"] == ["feature_dim=32"]  # what an exported card's "arguments" then say
     assert saved["args"]["observed_weight"] == 0.0
+    assert saved["args"]["weight_decay"] == 0.01
+    assert [group["weight_decay"] for group in saved["optimizer"]["param_groups"]] == [0.01, 0.0]
 
 
 def test_two_phases_double_the_training_windows_and_a_resume_keeps_them(synthetic_root, tmp_path, capsys):

@@ -149,3 +149,17 @@ def test_a_teacher_adds_its_weighted_loss_on_the_future_frames_only():
     assert taught.item() == pytest.approx(plain.item() + 0.5 * mpjpe(predicted[:, 10:], forecast).item(), rel=1e-4)
     with pytest.raises(ValueError, match="teacher"):
         make_train_step(network, optimizer, Recipe(teacher_weight=0.5))
+
+
+def test_weight_decay_shrinks_the_matrices_and_leaves_norms_and_biases_alone():
+    network = build_model("small")
+    before = {name: p.detach().clone() for name, p in network.named_parameters()}
+    optimizer = make_optimizer(network, lr=0.1, weight_decay=0.5)
+    for parameter in network.parameters():
+        parameter.grad = torch.zeros_like(parameter)  # no gradient: only the decay moves a weight
+    optimizer.step()
+    for name, parameter in network.named_parameters():
+        expected = before[name] * (1 - 0.1 * 0.5) if parameter.ndim >= 2 else before[name]
+        torch.testing.assert_close(parameter.detach(), expected, msg=name)
+    plain = make_optimizer(network, lr=0.1)
+    assert all(group["weight_decay"] == 0 for group in plain.param_groups)
