@@ -64,7 +64,8 @@ def table() -> str:
         ours = [" / ".join(f"{row[p]['fk'][ms]:.1f}" for ms in HORIZONS) for p in ("srnn8", "256")]
         paper = " / ".join(f"{v:.1f}" for v in PAPER[row["variant"]])
         minutes, epochs = _budget(row)
-        lines.append(f"| {row['variant']} | {epochs} epochs, at most {minutes:g} min | {ours[0]} | {ours[1]} | {paper} |")
+        label = f"{epochs} epochs, at most {minutes:g} min"
+        lines.append(f"| {row['variant']} | {label} | {ours[0]} | {ours[1]} | {paper} |")
     paper_order = sorted(PAPER, key=lambda v: np.mean(PAPER[v]))
     for (minutes, epochs), budget in groupby(rows, key=_budget):
         ours_order = sorted(budget, key=lambda r: np.mean([r["256"]["fk"][ms] for ms in HORIZONS]))

@@ -103,7 +103,8 @@ def main() -> None:
     add_server_env_flag(parser)
     args = parser.parse_args()
     window = np.random.default_rng(0).normal(scale=300, size=(10, 66)).astype(np.float32)
-    deployment = Deployment(workers=1, balancer=False, threads=None, extra_env=server_env(args))
+    extra_env = server_env(args)
+    deployment = Deployment(workers=1, balancer=False, threads=None, extra_env=extra_env)
     port = deployment.start()
     try:
         http_round_trip, http_reported, server_call, beside_call = http_ms(f"http://127.0.0.1:{port}", args.model,
@@ -112,7 +113,7 @@ def main() -> None:
     finally:
         deployment.stop()
     bare, paced, radii = bare_call_ms(args.model, window, args.requests)
-    result = {"model": args.model, "server_env": server_env(args), "bare_call_ms": bare, "paced_bare_call_ms": paced,
+    result = {"model": args.model, "server_env": extra_env, "bare_call_ms": bare, "paced_bare_call_ms": paced,
               "radii_ms": radii,
               "http_round_trip_ms": http_round_trip, "http_server_reported_ms": http_reported,
               "server_overhead_ms": http_reported - bare, "http_server_model_call_ms": server_call,

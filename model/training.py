@@ -227,9 +227,10 @@ def make_optimizer(model: nn.Module, lr: float, weight_decay: float = 0.0) -> to
     """Adam, the paper's optimiser, fused into one kernel where torch has it (CPU, CUDA): the foreach form was
     several times slower on `small`'s many small tensors, for the same update up to float rounding.
 
-    With `weight_decay`, AdamW's decoupled decay (siMLPe's recipe has weight decay) shrinks the matrices
-    (weights, adjacencies, the STM maps) and leaves the vectors alone: batch norm's scales and shifts and the
-    biases, whose decay would only pull the normalisation towards zero."""
+    With `weight_decay`, AdamW's decoupled decay (siMLPe's recipe has weight decay) shrinks every parameter of
+    two or more dimensions (weights, adjacencies, the STM maps, and the STM maps' column biases, which are
+    stored as matrices) and leaves the vectors alone: batch norm's scales and shifts and the other biases, whose
+    decay would only pull the normalisation towards zero."""
     fused = next(model.parameters()).device.type in ("cpu", "cuda")
     options = {"lr": lr, "fused": fused, "foreach": None if fused else True}
     if weight_decay == 0.0:
