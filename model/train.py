@@ -20,18 +20,18 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from model.batches import MAX_SPEED, TrainingWindows
 from model.checkpoint import read_checkpoint, torch_predictor
 from model.data import DatasetSpec, default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
 from model.data.expmap_text import FRAME_STEP
-from model.evaluation import Scorer, evaluate, scorer
+from model.evaluation import evaluate, scorer
 from model.mgcn import MGCN
 from model.presets import PRESETS, MGCNConfig, make_config
 from model.evaluate import ensemble_predictor
 from model.parallel import Replica, resolve_processes, run_replicated
 from model.training import (PRECISION_CHOICES, Augmenter, Recipe, Teacher, WeightAverage, make_optimizer,
                             make_train_step, resolve_precision)
-from model.windows import training_windows
 
 SCHEDULES = ("step", "cosine")
 DEFAULT_EPOCHS = 100
@@ -75,6 +75,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--stride", type=int, default=1, help="frames between training windows")
     parser.add_argument("--phases", type=int, choices=range(1, FRAME_STEP + 1), default=1,
                         help="2: train on both 25 fps samplings of each 50 fps recording (twice the windows)")
+    parser.add_argument("--speed", type=float, default=0.0,
+                        help=f"play each window at a random rate in [1 - SPEED, 1 + SPEED] of its recording's, "
+                             f"read from the 50 fps frames (needs --phases 2; at most {MAX_SPEED}; 0: off)")
     parser.add_argument("--actions", nargs="*", default=None, help="train on these actions only")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--max-minutes", type=float, default=None, help="stop (resumably) after this budget")
@@ -104,6 +107,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.observed_weight < 0:
         parser.error("--observed-weight must be 0 or more")
+    if not 0 <= args.speed <= MAX_SPEED:
+        parser.error(f"--speed must be between 0 and {MAX_SPEED}")
+    if args.speed and args.phases != FRAME_STEP:
+        parser.error(f"--speed reads windows between the 50 fps frames: give --phases {FRAME_STEP} too")
     return args
 
 
@@ -120,20 +127,12 @@ def _parse_override(text: str) -> tuple[str, object]:
     return name, value
 
 
-def _stack_nodes(sequences, measure: Scorer) -> tuple[torch.Tensor, list[int]]:
-    """All sequences' network nodes (used joints' coordinates, or moving angle dims) as one (frames, nodes)
-    float32 tensor, plus each sequence's first row."""
-    parts = [measure.observe(s.frames[None], len(s.frames))[0].astype(np.float32) for s in sequences]
-    offsets = np.cumsum([0] + [len(p) for p in parts[:-1]]).tolist()
-    return torch.from_numpy(np.concatenate(parts)), offsets
-
-
 # What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with (the network
 # itself comes from the checkpoint's config; its preset arguments are restored so that the run's record, and the
 # card of a model exported from it, say how it was made).
 RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "override", "batch_size", "lr", "schedule", "lr_decay",
                      "decay_every", "clip", "weight_decay", "velocity_weight", "observed_weight", "reverse", "mirror",
-                     "ema", "stride", "phases", "actions", "seed", "teacher", "teacher_weight")
+                     "ema", "stride", "phases", "speed", "actions", "seed", "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
@@ -312,29 +311,6 @@ def _restore(state: dict, args: argparse.Namespace, replica: Replica, model: MGC
     return lr_scale
 
 
-@dataclass
-class TrainingWindows:
-    """Every training window as a start row into one (frames, nodes) tensor, so a batch is one gather."""
-
-    frames: torch.Tensor
-    starts: torch.Tensor
-    steps: torch.Tensor  # 0 .. window length - 1
-
-    @classmethod
-    def build(cls, sequences: list, measure: Scorer, length: int, stride: int, device: torch.device
-              ) -> "TrainingWindows":
-        frames, offsets = _stack_nodes(sequences, measure)
-        starts = [offsets[i] + s for i, s in training_windows(sequences, length, stride)]
-        return cls(frames.to(device), torch.tensor(starts, device=device), torch.arange(length, device=device))
-
-    def __len__(self) -> int:
-        return len(self.starts)
-
-    def batch(self, indices: torch.Tensor) -> torch.Tensor:
-        """(len(indices), length, nodes)."""
-        return self.frames[self.starts[indices][:, None] + self.steps]
-
-
 class Run:
     """One process's part of a run: the network, its optimiser, schedule, average and RNG, and the epoch loop.
     The leader (the only process without data parallelism) validates and saves."""
@@ -359,12 +335,14 @@ class Run:
         self.loss_label = "loss_" + VALIDATION_KEY[representation].rsplit("_", 1)[1]
         if representation == "expmap" and args.mirror:
             raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
+        if representation == "expmap" and args.speed:
+            raise SystemExit("a speed range interpolates positions; give --speed 0 for an angle model")
         train_sequences, self.val_sequences = _sequences(args, spec, representation)
         args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
         if state is None:
             self.log_path.unlink(missing_ok=True)
         self.windows = TrainingWindows.build(train_sequences, scorer(spec, representation),
-                                             self.config.sequence_frames, args.stride, device)
+                                             self.config.sequence_frames, args.stride, device, args.speed)
 
         self.model = model = MGCN(self.config).to(device)
         if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
@@ -461,7 +439,7 @@ class Run:
                 # every process builds and augments the whole batch (one shuffling and augmentation RNG), then
                 # trains on its share
                 indices = progress.order[index * self.batch_size:(index + 1) * self.batch_size]
-                batch = self.windows.batch(indices)
+                batch = self.windows.batch(indices, self.generator)
                 loss = self.step(self.replica.share(self.augment(batch, self.generator)))
                 self.scheduler.step()
                 if self.average is not None:

@@ -171,15 +171,17 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
 
 
+@pytest.mark.parametrize("windows", [[], ["--phases", "2", "--speed", "0.1"]], ids=["25fps", "speed"])
 def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_stopped(synthetic_root, tmp_path,
-                                                                                    capsys):
+                                                                                    capsys, windows):
     """The stopped run's weights, averaged weights and epoch loss end equal to those of a run that went straight
-    through: the rest of the epoch is trained in the same shuffled order, with the same RNG."""
+    through: the rest of the epoch is trained in the same shuffled order, with the same RNG (the speed range's
+    rates included)."""
     import torch
 
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
               "32", "--stride", "10", "--threads", "1", "--epochs", "1", "--ema", "0.9", "--mirror", "0.5",
-              "--data-root", str(synthetic_root)]
+              "--data-root", str(synthetic_root), *windows]
     mgcn_train(common + ["--out", str(tmp_path / "straight")])
     stopped = tmp_path / "stopped"
     mgcn_train(common + ["--out", str(stopped), "--max-minutes", "1e-9"])  # the budget ends after the first batch
@@ -218,3 +220,36 @@ def test_a_negative_observed_weight_is_refused_before_anything_runs(tmp_path, ca
         mgcn_train(["--observed-weight", "-1", "--out", str(tmp_path / "run")])
     assert "--observed-weight must be 0 or more" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_speed_range_is_refused_without_both_samplings_or_out_of_range_or_for_angles(synthetic_root, tmp_path,
+                                                                                       capsys):
+    common = ["--actions", "walking", "--threads", "1", "--data-root", str(synthetic_root), "--out",
+              str(tmp_path / "run")]
+    for flags, message in ((["--speed", "0.1"], "give --phases 2 too"),
+                           (["--speed", "0.7", "--phases", "2"], "--speed must be between 0 and 0.5")):
+        with pytest.raises(SystemExit):
+            mgcn_train(common + flags)
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="interpolates positions"):
+        mgcn_train(common + ["--representation", "expmap", "--speed", "0.1", "--phases", "2"])
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_speed_range_trains_on_a_window_at_every_50fps_frame_and_a_resume_keeps_it(synthetic_root, tmp_path,
+                                                                                     capsys):
+    import torch
+
+    out = tmp_path / "run"
+    common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
+              "--data-root", str(synthetic_root), "--out", str(out)]
+    mgcn_train(common + ["--epochs", "1", "--phases", "2"])
+    both = int(capsys.readouterr().out.split(" training windows")[0].split()[-1])
+    mgcn_train(common + ["--epochs", "1", "--phases", "2", "--speed", "0.2"])
+    fast = int(capsys.readouterr().out.split(" training windows")[0].split()[-1])
+    # 10 training recordings of 420 rows at 50 fps (210 frames in each 25 fps sampling); windows of 20 frames
+    # every 10 rows, of which the fastest rate reads 47 rows of 50 fps
+    assert (both, fast) == (10 * 2 * ((210 - 20) // 10 + 1), 10 * ((420 - 47) // 10 + 1))
+    mgcn_train(common + ["--epochs", "2", "--resume"])
+    assert f"{fast} training windows" in capsys.readouterr().out
+    assert torch.load(out / "last.pt", weights_only=False)["args"]["speed"] == 0.2
