@@ -72,7 +72,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--ema", type=float, default=0.0,
                         help="decay of an exponential moving average of the weights (0: off); "
                              "validation and checkpoints then use the average")
-    parser.add_argument("--stride", type=int, default=1, help="frames between training windows")
+    parser.add_argument("--stride", type=int, default=1,
+                        help="frames between training windows (50 fps frames with --speed)")
     parser.add_argument("--phases", type=int, choices=range(1, FRAME_STEP + 1), default=1,
                         help="2: train on both 25 fps samplings of each 50 fps recording (twice the windows)")
     parser.add_argument("--speed", type=float, default=0.0,
