@@ -70,14 +70,13 @@ class TrainingWindows:
         if not 0 <= speed <= MAX_SPEED:
             raise ValueError(f"speed must be between 0 and {MAX_SPEED}, got {speed}")
         if not speed:
-            rows, offsets = _stack([_nodes(s.frames, measure) for s in sequences])
-            starts = [offsets[i] + s for i, s in training_windows(sequences, length, stride)]
+            recordings = [_nodes(s.frames, measure) for s in sequences]
+            span = length
         else:
             recordings = [_nodes(frames, measure) for frames in recordings_at_50fps(sequences)]
-            rows, offsets = _stack(recordings)
             span = math.ceil(FRAME_STEP * (1 + speed) * (length - 1)) + 1  # rows the fastest window reads
-            starts = [offset + start for offset, recording in zip(offsets, recordings)
-                      for start in range(0, len(recording) - span + 1, stride)]
+        rows, offsets = _stack(recordings)
+        starts = [offsets[i] + s for i, s in training_windows([len(r) for r in recordings], span, stride)]
         return cls(rows.to(device), torch.tensor(starts, dtype=torch.long, device=device),
                    torch.arange(length, device=device), speed)
 

@@ -18,12 +18,13 @@ CMU_DRAWS_PER_FILE = 8
 PROTOCOLS = ("srnn8", "256", "cmu", "all")
 
 
-def training_windows(sequences: list[Sequence], length: int, stride: int = 1) -> np.ndarray:
-    """(sequence index, start frame) of every window of `length` frames, every `stride` frames."""
+def training_windows(frame_counts: list[int], length: int, stride: int = 1) -> np.ndarray:
+    """(recording index, start frame) of every window of `length` frames, every `stride` frames, in recordings
+    of `frame_counts` frames."""
     pairs = [
         (i, start)
-        for i, sequence in enumerate(sequences)
-        for start in range(0, len(sequence.frames) - length + 1, stride)
+        for i, frames in enumerate(frame_counts)
+        for start in range(0, frames - length + 1, stride)
     ]
     return np.array(pairs, dtype=np.int64).reshape(-1, 2)
 

@@ -16,11 +16,10 @@ def ramp_sequence(action: str, subaction: int, frames: int) -> Sequence:
 
 
 def test_training_windows_cover_every_start_with_stride():
-    sequences = [ramp_sequence("walking", 1, 30), ramp_sequence("walking", 2, 21)]
-    windows = training_windows(sequences, 20, stride=1)
-    assert len(windows) == 11 + 2
-    assert len(training_windows(sequences, 20, stride=5)) == 3 + 1
-    assert len(training_windows([ramp_sequence("walking", 1, 19)], 20)) == 0
+    windows = training_windows([30, 21], 20, stride=1)
+    assert windows.tolist() == [[0, s] for s in range(11)] + [[1, 0], [1, 1]]
+    assert training_windows([30, 21], 20, stride=5).tolist() == [[0, 0], [0, 5], [0, 10], [1, 0]]
+    assert len(training_windows([19], 20)) == 0
 
 
 def test_srnn_starts_follow_the_seeded_protocol():
