@@ -141,6 +141,22 @@ def _angles_block(skeleton) -> dict:
             "max_rotation_rad": MAX_ROTATION_RAD}
 
 
+def training_record(state: dict) -> dict:
+    """A checkpoint's training as its card states it. A fine-tuned run (--init) nests the record of the run it
+    started from, as far back as those checkpoints are at hand, so the card accounts for all of the model's
+    training and not only its last stage."""
+    arguments = state.get("args", {})
+    record = {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
+              "precision": state.get("precision", "fp32"),
+              "hardware": state.get("hardware", platform.machine()), "arguments": arguments}
+    init = arguments.get("init")
+    if init:
+        path = Path(init)
+        earlier = training_record(torch.load(path, map_location="cpu", weights_only=False)) if path.is_file() else {}
+        record["fine_tuned_from"] = {"checkpoint": str(init), **earlier}
+    return record
+
+
 def make_card(name: str, network: Network, state: dict, validation: dict | None, parity: float) -> dict:
     config = network.config
     skeleton = get_skeleton(config.skeleton)
@@ -160,9 +176,7 @@ def make_card(name: str, network: Network, state: dict, validation: dict | None,
         "preset": state.get("preset", "custom"),
         "config": config.to_dict(),
         "dataset": state["dataset"],
-        "training": {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
-                     "precision": state.get("precision", "fp32"),
-                     "hardware": state.get("hardware", platform.machine()), "arguments": state.get("args", {})},
+        "training": training_record(state),
         "validation": validation,
         f"parity_max_abs_{UNITS[representation]}": parity,
     }

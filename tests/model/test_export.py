@@ -7,7 +7,7 @@ import onnxruntime
 import pytest
 import torch
 
-from model.export import attach_card, export_onnx, make_card, parity_error
+from model.export import attach_card, export_onnx, make_card, parity_error, training_record
 from model.presets import make_config
 from tests.conftest import fresh_network
 
@@ -57,6 +57,20 @@ def test_the_card_travels_inside_the_file_and_beside_it(exported):
     assert len(card["skeleton"]["joint_names"]) == 22 == len(card["skeleton"]["parents"])
     assert card["config"] == make_config("small", horizon=25).to_dict()
     assert set(card["skeleton"]["constant_joints_mm"]) == {"0", "1", "6", "11"}
+
+
+def test_a_fine_tuned_card_counts_the_training_it_started_from(tmp_path):
+    first = tmp_path / "first.pt"
+    torch.save({"epoch": 17, "seconds": 9000.04, "precision": "bf16", "args": {"lr": 5e-4, "init": None}}, first)
+    tail = {"epoch": 1, "seconds": 497.3, "args": {"lr": 3e-5, "init": str(first)}}
+    record = training_record(tail)
+    assert (record["epochs"], record["wall_time_s"], record["arguments"]["lr"]) == (1, 497.3, 3e-5)
+    assert record["fine_tuned_from"] == {"checkpoint": str(first), "epochs": 17, "wall_time_s": 9000.0,
+                                         "precision": "bf16", "hardware": record["fine_tuned_from"]["hardware"],
+                                         "arguments": {"lr": 5e-4, "init": None}}
+    first.unlink()  # a checkpoint no longer at hand is still named
+    assert training_record(tail)["fine_tuned_from"] == {"checkpoint": str(first)}
+    assert "fine_tuned_from" not in training_record({"epoch": 3, "seconds": 1.0, "args": {"init": None}})
 
 
 def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, data_root):
