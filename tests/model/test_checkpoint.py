@@ -16,11 +16,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_a_checkpoint_of_the_old_layout_forecasts_what_its_shipped_export_does():
-    """The shipped 10-frame model was exported from this run's best.pt while the network still had the
-    biases; leaving out the STM fold alone moves its forecasts by 184 mm."""
-    network, _ = load_checkpoint(REPO / "checkpoints/h36m-fd96-t10-phases2/best.pt")
-    observed = np.random.default_rng(0).normal(scale=200, size=(6, 10, 66)).cumsum(axis=1)
-    assert parity_error(network, BUNDLED_MODELS / "h36m-small-t10.onnx", observed) < 0.01
+    """The shipped 10-frame CMU model was exported from this run's best.pt while the network still had the
+    biases; dropping them without the folds moves its forecasts by 282 mm."""
+    network, _ = load_checkpoint(REPO / "checkpoints/cmu-small-t10-long/best.pt")
+    observed = np.random.default_rng(0).normal(scale=200, size=(6, 10, 75)).cumsum(axis=1)
+    assert parity_error(network, BUNDLED_MODELS / "cmu-small-t10.onnx", observed) < 0.01
 
 
 def _cancelled_bias(name: str, weights: dict, generator: torch.Generator) -> tuple[str, torch.Tensor] | None:
