@@ -1,5 +1,6 @@
-"""Reading training checkpoints, running a network as a numpy predictor (evaluation, export, training), and
-splitting a checkpoint's weights into parts that travel back from a lent machine."""
+"""Reading training checkpoints, running a network as a numpy predictor (evaluation, export, training),
+averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that travel back
+from a lent machine."""
 
 from __future__ import annotations
 
@@ -95,6 +96,27 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
     return predict
 
 
+def average_checkpoints(paths: list[Path], out: Path) -> Path:
+    """One checkpoint whose evaluation weights (batch norm's running statistics included) are the mean of these
+    runs' ("a model soup"): one pass a window, where an ensemble of the same runs costs one pass each. Only
+    runs of one network config average (dropout aside, which has no weights); the rest of the record, the
+    config included, is the first run's."""
+    if len(paths) < 2:
+        raise ValueError("averaging needs at least two checkpoints")
+    runs = [_read(path) for path in paths]
+    differing = sorted({field for network, _ in runs[1:] for field, value in vars(network.config).items()
+                        if field != "dropout" and vars(runs[0][0].config)[field] != value})
+    if differing:
+        raise ValueError(f"these checkpoints are of different networks (they differ in {', '.join(differing)})")
+    states = [state for _, state in runs]
+    first = states[0]["model"]
+    mean = {name: (torch.stack([state["model"][name].double() for state in states]).mean(0).to(value.dtype)
+                   if value.is_floating_point() else value) for name, value in first.items()}
+    record = {k: v for k, v in states[0].items() if k not in ("model", "training_model", "optimizer")}
+    torch.save({**record, "model": mean, "averaged_from": [str(path) for path in paths]}, out)
+    return out
+
+
 PART_BYTES = 15 * 2**20  # the device tool brings back files of at most 16 MiB
 
 
@@ -127,8 +149,9 @@ def join_checkpoint(parts: list[Path], out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Split a checkpoint's weights (float16) "
-                                     "into parts that a lent machine's 16 MiB file limit lets back, or join them.")
+    parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Average the weights of runs of one "
+                                     "network, or split a checkpoint's weights (float16) into parts that a lent "
+                                     "machine's 16 MiB file limit lets back, or join them.")
     commands = parser.add_subparsers(dest="command", required=True)
     split = commands.add_parser("split")
     split.add_argument("checkpoint", type=Path)
@@ -136,8 +159,16 @@ def main(argv: list[str] | None = None) -> None:
     join = commands.add_parser("join")
     join.add_argument("parts", type=Path, nargs="+")
     join.add_argument("--out", type=Path, required=True)
+    average = commands.add_parser("average")
+    average.add_argument("checkpoints", type=Path, nargs="+")
+    average.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
-    if args.command == "split":
+    if args.command == "average":
+        try:
+            print(average_checkpoints(args.checkpoints, args.out))
+        except ValueError as error:
+            parser.error(str(error))
+    elif args.command == "split":
         for part in split_checkpoint(args.checkpoint, args.folder):
             print(part)
     else:

@@ -1,12 +1,14 @@
-"""Checkpoints saved before the network lost its cancelled biases still score, export and resume."""
+"""Checkpoints saved before the network lost its cancelled biases still score, export and resume; runs of one
+network average into one."""
 
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from model import build_model
-from model.checkpoint import load_checkpoint, without_cancelled_biases
+from model.checkpoint import average_checkpoints, load_checkpoint, main, torch_predictor, without_cancelled_biases
 from model.export import parity_error
 from model.training import make_optimizer
 from tests.conftest import BUNDLED_MODELS
@@ -88,3 +90,43 @@ def test_a_checkpoint_in_todays_layout_is_left_as_it_is():
     network = build_model("small")
     state = {"model": network.state_dict()}
     assert without_cancelled_biases(network, state) is state
+
+
+TAILS = [REPO / f"checkpoints/h36m-fd96-t10-phases2-tail-speed10{seed}/best.pt" for seed in ("", "-seed1")]
+
+
+def test_averaged_runs_hold_the_mean_of_their_weights_and_forecast_between_them(tmp_path):
+    soup, _ = load_checkpoint(average_checkpoints(TAILS, tmp_path / "soup.pt"))
+    runs = [load_checkpoint(path)[0] for path in TAILS]
+    for name, value in soup.state_dict().items():
+        if value.is_floating_point():
+            torch.testing.assert_close(value, (runs[0].state_dict()[name] + runs[1].state_dict()[name]) / 2)
+    observed = np.random.default_rng(0).normal(scale=200, size=(4, 10, 66)).cumsum(axis=1).astype(np.float32)
+    forecasts = [torch_predictor(model, torch.device("cpu"))(observed) for model in (*runs, soup)]
+    assert not np.allclose(forecasts[0], forecasts[1])  # two different runs, so the mean is not one of them
+    assert np.abs(forecasts[2] - (forecasts[0] + forecasts[1]) / 2).max() < np.abs(forecasts[0] - forecasts[1]).max()
+
+
+def test_a_run_averaged_with_itself_forecasts_what_it_does(tmp_path):
+    run, _ = load_checkpoint(TAILS[0])
+    soup, state = load_checkpoint(average_checkpoints([TAILS[0], TAILS[0]], tmp_path / "soup.pt"))
+    observed = np.random.default_rng(1).normal(scale=200, size=(3, 10, 66)).cumsum(axis=1).astype(np.float32)
+    predict = [torch_predictor(model, torch.device("cpu")) for model in (run, soup)]
+    np.testing.assert_allclose(predict[1](observed), predict[0](observed), atol=1e-4)
+    assert state["averaged_from"] == [str(TAILS[0])] * 2
+
+
+def test_runs_of_different_networks_do_not_average_and_nothing_is_written(tmp_path, capsys):
+    out = tmp_path / "soup.pt"
+    with pytest.raises(SystemExit):
+        main(["average", str(TAILS[0]), str(REPO / "checkpoints/h36m-small-t25/best.pt"), "--out", str(out)])
+    assert "different networks" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_runs_that_differ_only_in_dropout_average(tmp_path):
+    """Dropout has no weights, so the sixteenth session's soup of dropout twins stays reproducible."""
+    twins = [REPO / f"checkpoints/h36m-small-t25{suffix}/best.pt" for suffix in ("", "-dropout15")]
+    assert load_checkpoint(twins[0])[0].config.dropout != load_checkpoint(twins[1])[0].config.dropout
+    soup, _ = load_checkpoint(average_checkpoints(twins, tmp_path / "soup.pt"))
+    assert soup.config.horizon == 25
