@@ -8,8 +8,8 @@ scored by MPJPE through forward kinematics (S11, 15-action average, 32-joint, mm
 Each variant: `small`, T=10, angles (`--representation expmap`), one thread, the same seed (`--seed`, 0 unless
 given) and budget: a cosine schedule over `--epochs` (so a budget that ends the schedule compares annealed
 networks), cut at `--minutes` of wall clock. Results go to bench/results/ablation.jsonl; the table ranks the
-variants within each budget by their mean over the seeds recorded, since one seed alone moves a variant by
-tenths of a millimetre.
+variants within each budget by their mean over the seeds recorded, since a seed alone moved one variant by
+0.5-0.8 mm.
 """
 
 from __future__ import annotations
