@@ -103,12 +103,11 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     config included, is the first run's."""
     if len(paths) < 2:
         raise ValueError("averaging needs at least two checkpoints")
-    runs = [_read(path) for path in paths]
-    differing = sorted({field for network, _ in runs[1:] for field, value in vars(network.config).items()
-                        if field != "dropout" and vars(runs[0][0].config)[field] != value})
+    configs, states = zip(*(read_checkpoint(path) for path in paths))
+    differing = sorted({field for config in configs[1:] for field, value in config.to_dict().items()
+                        if field != "dropout" and configs[0].to_dict()[field] != value})
     if differing:
         raise ValueError(f"these checkpoints are of different networks (they differ in {', '.join(differing)})")
-    states = [state for _, state in runs]
     first = states[0]["model"]
     mean = {name: (torch.stack([state["model"][name].double() for state in states]).mean(0).to(value.dtype)
                    if value.is_floating_point() else value) for name, value in first.items()}
