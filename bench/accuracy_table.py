@@ -3,7 +3,9 @@ with zero velocity in brackets, scored on the same future frames in one run.
 
     python bench/accuracy_table.py service/models/h36m-small-t10.onnx service/models/h36m-small-t25.onnx
 
-Models may be exported .onnx files or checkpoints (.pt); the peer is ../shared/peers/simlpe's 25-frame graph.
+Models may be exported .onnx files or checkpoints (.pt); the peer is ../shared/peers/simlpe's 25-frame graph,
+scored twice: as published, on its 50 observed frames, and shown only the 10 our models see (the 40 before them
+held still, `mgcn-eval --peer-history 10`), which tells how much of its lead is the longer history.
 """
 
 from __future__ import annotations
@@ -29,9 +31,11 @@ def rows(paths: list[Path], peer: Path | None, protocols: tuple[str, ...]) -> li
     scored = []
     candidates = [(load_predictor(p), INPUT_FRAMES) for p in paths]
     if peer is not None and peer.exists():
-        predict, about = load_peer(peer)
-        candidates.append(((predict, {**about, "model": f"siMLPe (peer, {about['observed_frames']} input frames)"}),
-                           about["observed_frames"]))
+        for history in (None, INPUT_FRAMES):
+            predict, about = load_peer(peer, history=history)
+            label = (f"{about['observed_frames']} input frames" if history is None else
+                     f"shown only the last {history} of its {about['observed_frames']} input frames")
+            candidates.append(((predict, {**about, "model": f"siMLPe (peer, {label})"}), about["observed_frames"]))
     for (predict, about), observed in candidates:
         results = evaluate(predict, spec, sequences, about["horizon"], protocols, observed)
         for protocol in protocols:

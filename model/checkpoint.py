@@ -96,11 +96,16 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
     return predict
 
 
+SOUP_KEYS = ("config", "dataset", "preset")  # what an average of runs shares with them: its network
+
+
 def average_checkpoints(paths: list[Path], out: Path) -> Path:
     """One checkpoint whose evaluation weights (batch norm's running statistics included) are the mean of these
     runs' ("a model soup"): one pass a window, where an ensemble of the same runs costs one pass each. Only
-    runs of one network config average (dropout aside, which has no weights); the rest of the record, the
-    config included, is the first run's."""
+    runs of one network config average (dropout aside, which has no weights). The soup keeps what names its
+    network (the first run's config, dataset and preset) and `averaged_from`, but no run's training record
+    (epoch, wall time, arguments, validation score): those describe one member, not the average, and an
+    export's card gathers each member's own from `averaged_from`."""
     if len(paths) < 2:
         raise ValueError("averaging needs at least two checkpoints")
     configs, states = zip(*(read_checkpoint(path) for path in paths))
@@ -111,8 +116,8 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     first = states[0]["model"]
     mean = {name: (torch.stack([state["model"][name].double() for state in states]).mean(0).to(value.dtype)
                    if value.is_floating_point() else value) for name, value in first.items()}
-    record = {k: v for k, v in states[0].items() if k not in ("model", "training_model", "optimizer")}
-    torch.save({**record, "model": mean, "averaged_from": [str(path) for path in paths]}, out)
+    network = {k: states[0][k] for k in SOUP_KEYS if k in states[0]}
+    torch.save({**network, "model": mean, "averaged_from": [str(path) for path in paths]}, out)
     return out
 
 

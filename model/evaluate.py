@@ -77,10 +77,12 @@ def ensemble_predictor(paths: list[Path], horizon: int | None = None,
     return predict, horizon
 
 
-def load_peer(path: Path, units: str = "m") -> tuple[Predictor, dict]:
+def load_peer(path: Path, units: str = "m", history: int | None = None) -> tuple[Predictor, dict]:
     """Another project's ONNX model (e.g. siMLPe): input (batch, observed, J*3), output (batch, horizon, J*3).
 
     Its observed frames and horizon are read from the graph's shapes; `units` is what it computes in.
+    `history` < its observed frames shows it only that many real frames, the earlier ones holding the first
+    of them still: what the peer makes of the 10 frames our models see, where the rest of its 2 s would be.
     """
     import onnxruntime
 
@@ -89,13 +91,19 @@ def load_peer(path: Path, units: str = "m") -> tuple[Predictor, dict]:
     observed_frames, horizon = inputs.shape[1], outputs.shape[1]
     if not (isinstance(observed_frames, int) and isinstance(horizon, int)):
         raise ValueError(f"{path}: frames must be fixed in the graph, got {inputs.shape} -> {outputs.shape}")
+    history = observed_frames if history is None else history
+    if not 1 <= history <= observed_frames:
+        raise ValueError(f"{path.name} observes {observed_frames} frames; a history of {history} is not 1 to that")
     scale = {"m": 1000.0, "mm": 1.0}[units]
+    held = observed_frames - history  # frames before the history, each the history's first pose
 
     def predict(observed: np.ndarray) -> np.ndarray:
-        chunks = [session.run(None, {inputs.name: (observed[i:i + 256] / scale).astype(np.float32)})[0]
-                  for i in range(0, len(observed), 256)]
+        shown = np.concatenate([np.repeat(observed[:, held:held + 1], held, axis=1), observed[:, held:]], axis=1)
+        chunks = [session.run(None, {inputs.name: (shown[i:i + 256] / scale).astype(np.float32)})[0]
+                  for i in range(0, len(shown), 256)]
         return np.concatenate(chunks) * scale
-    return predict, {"horizon": horizon, "observed_frames": observed_frames, "model": path.name}
+    name = path.name + (f" (last {history} frames real)" if held else "")
+    return predict, {"horizon": horizon, "observed_frames": observed_frames, "model": name}
 
 
 def first_frames(predict: Predictor, frames: int) -> Predictor:
@@ -172,6 +180,9 @@ def main(argv: list[str] | None = None) -> None:
                              "simlpe_rollout25.onnx): windows start earlier by its extra observed frames, "
                              "so the scored future frames are the same as for our models")
     parser.add_argument("--peer-units", choices=["m", "mm"], default="m", help="what the peer computes in")
+    parser.add_argument("--peer-history", type=int, metavar="FRAMES",
+                        help="show the peer only its last FRAMES observed frames (10: what our models see), "
+                             "the earlier ones holding the first of them still; default: all it observes")
     parser.add_argument("--dataset", choices=["h36m", "cmu"], help="default: the model's")
     parser.add_argument("--folder", help="subject or split folder (e.g. S11, S5, test) or a path; "
                                          "default: the dataset's validation split")
@@ -190,10 +201,15 @@ def main(argv: list[str] | None = None) -> None:
     if args.peer is not None:
         if args.model is not None or args.figure:
             parser.error("--peer takes no model and no --figure")
-        predict, about = load_peer(args.peer, args.peer_units)
+        try:
+            predict, about = load_peer(args.peer, args.peer_units, args.peer_history)
+        except ValueError as error:
+            parser.error(str(error))
         horizon, dataset = about["horizon"], args.dataset or "h36m"
         if args.horizon not in (None, horizon):
             parser.error(f"the peer predicts {horizon} frames; --horizon {args.horizon} does not apply")
+    elif args.peer_history is not None:
+        parser.error("--peer-history applies to --peer")
     elif args.model is not None:
         predict, about = load_predictor(args.model)
         horizon, dataset = about["horizon"], args.dataset or about["dataset"]

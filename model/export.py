@@ -143,18 +143,25 @@ def _angles_block(skeleton) -> dict:
 
 def training_record(state: dict) -> dict:
     """A checkpoint's training as its card states it. A fine-tuned run (--init) nests the record of the run it
-    started from, as far back as those checkpoints are at hand, so the card accounts for all of the model's
-    training and not only its last stage."""
+    started from, and a weight average (`mgcn-checkpoint average`) the record of each run it averages, as far
+    back as those checkpoints are at hand, so the card accounts for all of the model's training and not only
+    its last stage."""
+    if "averaged_from" in state:
+        return {"averaged_from": [_earlier_record(path) for path in state["averaged_from"]]}
     arguments = state.get("args", {})
     record = {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
               "precision": state.get("precision", "fp32"),
               "hardware": state.get("hardware", platform.machine()), "arguments": arguments}
-    init = arguments.get("init")
-    if init:
-        path = Path(init)
-        earlier = training_record(torch.load(path, map_location="cpu", weights_only=False)) if path.is_file() else {}
-        record["fine_tuned_from"] = {"checkpoint": str(init), **earlier}
+    if arguments.get("init"):
+        record["fine_tuned_from"] = _earlier_record(arguments["init"])
     return record
+
+
+def _earlier_record(checkpoint: str) -> dict:
+    """The training record of a checkpoint a model came from; only its name where it is no longer at hand."""
+    path = Path(checkpoint)
+    earlier = training_record(torch.load(path, map_location="cpu", weights_only=False)) if path.is_file() else {}
+    return {"checkpoint": str(checkpoint), **earlier}
 
 
 def make_card(name: str, network: Network, state: dict, validation: dict | None, parity: float) -> dict:
@@ -206,8 +213,7 @@ def validation_summary(network: Network, spec: DatasetSpec, sequences: list[Sequ
 
 def _member(checkpoint: Path, state: dict) -> dict:
     """What a card says of one ensemble member: where it came from, its network and its training."""
-    return {"checkpoint": str(checkpoint), "config": state["config"], "epochs": state["epoch"],
-            "arguments": state.get("args", {})}
+    return {"checkpoint": str(checkpoint), "config": state["config"], **training_record(state)}
 
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,

@@ -9,7 +9,7 @@ import torch
 
 from model import build_model
 from model.checkpoint import average_checkpoints, load_checkpoint, main, torch_predictor, without_cancelled_biases
-from model.export import parity_error
+from model.export import parity_error, training_record
 from model.training import make_optimizer
 from tests.conftest import BUNDLED_MODELS
 from tests.model.test_mgcn import observed_poses
@@ -114,6 +114,16 @@ def test_a_run_averaged_with_itself_forecasts_what_it_does(tmp_path):
     predict = [torch_predictor(model, torch.device("cpu")) for model in (run, soup)]
     np.testing.assert_allclose(predict[1](observed), predict[0](observed), atol=1e-4)
     assert state["averaged_from"] == [str(TAILS[0])] * 2
+
+
+def test_an_average_keeps_no_members_training_record_and_its_card_names_each_members(tmp_path):
+    """A member's epoch, wall time and validation score describe that run, not the average of runs."""
+    soup = average_checkpoints(TAILS, tmp_path / "soup.pt")
+    _, state = load_checkpoint(soup)
+    assert not {"epoch", "seconds", "args", "val_mpjpe_mm", "optimizer"} & state.keys()
+    members = [torch.load(path, map_location="cpu", weights_only=False) for path in TAILS]
+    assert training_record(state) == {"averaged_from": [{"checkpoint": str(path), **training_record(member)}
+                                                        for path, member in zip(TAILS, members)]}
 
 
 def test_runs_of_different_networks_do_not_average_and_nothing_is_written(tmp_path, capsys):

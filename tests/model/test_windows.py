@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from model.data import Sequence
-from model.evaluate import main as mgcn_eval
+from model.evaluate import load_peer, main as mgcn_eval
 from model.windows import cmu_starts, protocol_windows, srnn_starts, training_windows
 from tests.conftest import REFERENCE, require_data
 
@@ -114,6 +114,26 @@ def test_mgcn_eval_scores_the_peer_on_the_same_future_frames_as_its_published_ta
         for action, expected in published.items():
             for ms, value in expected["simlpe32"].items():
                 assert abs(results[protocol][action]["model"]["full"][ms] - value) < 0.05, (protocol, action, ms)
+
+
+def test_a_peer_shown_ten_real_frames_forecasts_from_those_alone():
+    """--peer-history 10: the 40 earlier frames no longer reach the forecast, and the last 10 still do."""
+    path = REFERENCE.parents[1] / "peers" / "simlpe" / "simlpe_rollout25.onnx"
+    if not path.exists():
+        pytest.skip(f"peer model not present in {path.parent}")
+    moving = np.random.default_rng(0).normal(scale=20, size=(2, 50, 66)).cumsum(axis=1)
+    earlier_changed = moving.copy()
+    earlier_changed[:, :40] += 100.0
+    last_changed = moving.copy()
+    last_changed[:, 45:] += 100.0
+    full, _ = load_peer(path)
+    ten, about = load_peer(path, history=10)
+    assert about["model"].endswith("(last 10 frames real)")
+    np.testing.assert_array_equal(ten(earlier_changed), ten(moving))
+    assert np.abs(full(earlier_changed) - full(moving)).max() > 1.0  # the full peer does use them
+    assert np.abs(ten(last_changed) - ten(moving)).max() > 1.0
+    with pytest.raises(ValueError, match="history of 0"):
+        load_peer(path, history=0)
 
 
 def test_mgcn_eval_scores_every_cmu_test_file_by_the_official_rule(tmp_path, capsys):
