@@ -1,0 +1,169 @@
+"""siMLPe retrained here on this project's training data, from as many observed frames as asked: the exact
+comparison for the service's 10-frame window, which the published checkpoint (50 frames) cannot give.
+
+    python bench/simlpe_retrained.py --observed 50     # its published setting: checks this reimplementation
+    python bench/simlpe_retrained.py --observed 10     # the frames our models see
+    python bench/simlpe_retrained.py table
+
+The network is the peer's (siMLPe, Guo et al., WACV 2023, as in `../shared/peers/simlpe/simlpe_step.onnx`; a
+test loads that graph's weights into it and gets its forecasts): the observed poses' DCT over time, a spatial
+fully connected layer, 48 blocks of (temporal fully connected layer, layer norm over the coordinates) each added
+to its input, a spatial layer out, the inverse DCT, its first 10 frames added to the last observed pose. The
+authors' code adds one more residual around the 48 blocks; the published graph has none, and this follows the
+graph. Trained as the authors' recipe says: 10 future frames, position and velocity L2 in metres, Adam 3e-4 (1e-5
+for the last quarter of the steps) with weight decay 1e-4, batch 256, time reversal with probability 0.5,
+40,000 steps, every window of one 25 fps sampling of Human3.6M S1 S6 S7 S8 S9. It is scored on S11 as our models
+are (srnn8 and 256, 32-joint, mm), 25 frames by feeding its forecast back (three steps), as its authors do.
+Rows go to bench/results/simlpe_retrained.jsonl.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench.records import append_row, read_rows  # noqa: E402
+from model.batches import TrainingWindows  # noqa: E402
+from model.data import default_data_root, get_dataset, load_split  # noqa: E402
+from model.dct import dct_matrix  # noqa: E402
+from model.evaluation import evaluate, scorer  # noqa: E402
+from model.metrics import HORIZONS_MS  # noqa: E402
+from model.training import motion_loss  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results" / "simlpe_retrained.jsonl"
+STEP = 10  # future frames a forward pass forecasts
+MM_PER_M = 1000.0
+
+
+class SiMLPe(nn.Module):
+    """(batch, observed, nodes) metres -> (batch, 10, nodes) metres."""
+
+    def __init__(self, observed: int, nodes: int, blocks: int = 48) -> None:
+        super().__init__()
+        if observed < STEP:
+            raise ValueError(f"siMLPe forecasts the first {STEP} of its observed frames' length; got {observed}")
+        self.register_buffer("dct", torch.tensor(dct_matrix(observed), dtype=torch.float32))
+        self.spatial_in, self.spatial_out = nn.Linear(nodes, nodes), nn.Linear(nodes, nodes)
+        self.temporal = nn.ModuleList(nn.Linear(observed, observed) for _ in range(blocks))
+        self.norms = nn.ModuleList(nn.LayerNorm(nodes) for _ in range(blocks))
+        for layer in (*self.temporal, self.spatial_out):  # every block starts as the identity, the net at zero velocity
+            nn.init.xavier_uniform_(layer.weight, gain=1e-8)
+            nn.init.zeros_(layer.bias)
+
+    def forward(self, poses: torch.Tensor) -> torch.Tensor:
+        batch, frames, nodes = poses.shape
+
+        def over_time(matrix: torch.Tensor, x: torch.Tensor) -> torch.Tensor:  # x: (frames, batch, nodes)
+            return (matrix @ x.reshape(frames, -1)).view(frames, batch, nodes)  # one matrix product for the batch
+        x = self.spatial_in(over_time(self.dct, poses.transpose(0, 1)))  # (coefficients, batch, nodes)
+        for temporal, norm in zip(self.temporal, self.norms):
+            x = x + norm(over_time(temporal.weight, x) + temporal.bias[:, None, None])
+        return over_time(self.dct.T, self.spatial_out(x)).transpose(0, 1)[:, :STEP] + poses[:, -1:]
+
+
+def from_published_graph(path: Path) -> SiMLPe:
+    """The network with the weights of the peer's exported step graph (`simlpe_step.onnx`): the test that this
+    reimplementation is siMLPe's network, layer for layer, is that it then forecasts what that graph does."""
+    import onnx
+    from onnx import numpy_helper
+
+    weights = {w.name: torch.from_numpy(numpy_helper.to_array(w).copy()) for w in onnx.load(str(path)).graph.initializer}
+    network = SiMLPe(weights["D"].shape[0], weights["WinT"].shape[0], blocks=sum(k.startswith("g") for k in weights))
+    loaded = {"spatial_in.weight": weights["WinT"].T, "spatial_in.bias": weights["bin"],
+              "spatial_out.weight": weights["WoutT"].T, "spatial_out.bias": weights["bout"], "dct": weights["D"]}
+    for i in range(len(network.temporal)):
+        loaded |= {f"temporal.{i}.weight": weights[f"W{i}"], f"temporal.{i}.bias": weights[f"b{i}"][:, 0],
+                   f"norms.{i}.weight": weights[f"g{i}"], f"norms.{i}.bias": weights[f"be{i}"]}
+    network.load_state_dict(loaded)
+    return network.eval()
+
+
+def rollout(network: SiMLPe, observed: np.ndarray, horizon: int) -> np.ndarray:
+    """(windows, observed, nodes) mm -> (windows, horizon, nodes) mm, each step's forecast fed back."""
+    frames = network.dct.shape[0]
+    network.eval()
+    with torch.no_grad():
+        history = torch.from_numpy(observed.astype(np.float32)) / MM_PER_M
+        forecast = []
+        while sum(f.shape[1] for f in forecast) < horizon:
+            step = torch.cat([network(chunk) for chunk in history[:, -frames:].split(1024)])
+            forecast.append(step)
+            history = torch.cat([history, step], dim=1)
+    return (torch.cat(forecast, dim=1)[:, :horizon] * MM_PER_M).numpy()
+
+
+def train(observed: int, steps: int, seed: int, threads: int) -> tuple[SiMLPe, float]:
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    spec = get_dataset("h36m")
+    sequences = load_split(spec, "train", default_data_root())
+    windows = TrainingWindows.build(sequences, scorer(spec, "positions"), observed + STEP, 1, torch.device("cpu"))
+    network = SiMLPe(observed, windows.rows.shape[1])
+    optimizer = torch.optim.Adam(network.parameters(), lr=3e-4, weight_decay=1e-4)
+    generator = torch.Generator().manual_seed(seed)
+    started = time.monotonic()
+    network.train()
+    for step in range(steps):
+        if step == steps * 3 // 4:
+            optimizer.param_groups[0]["lr"] = 1e-5
+        batch = windows.batch(torch.randint(len(windows), (256,), generator=generator)) / MM_PER_M
+        reversed_ = torch.rand(len(batch), generator=generator) < 0.5
+        batch = torch.where(reversed_[:, None, None], batch.flip(1), batch)
+        loss = motion_loss(network(batch[:, :observed]), batch[:, observed:], velocity_weight=1.0)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if step % 2000 == 0 or step == steps - 1:
+            print(f"step {step}: loss {loss.item() * MM_PER_M:.2f} mm, {time.monotonic() - started:.0f} s", flush=True)
+    return network, time.monotonic() - started
+
+
+def score(network: SiMLPe, observed: int) -> dict:
+    spec = get_dataset("h36m")
+    results = evaluate(lambda poses: rollout(network, poses, 25), spec, load_split(spec, "val"), 25,
+                       ("srnn8", "256"), observed_frames=observed)
+    return {protocol: results[protocol]["average"]["model"]["full"] for protocol in ("srnn8", "256")}
+
+
+def table() -> str:
+    lines = ["| observed frames | steps | seed | srnn8 " + " / ".join(map(str, HORIZONS_MS)) + " | 256 |",
+             "|---|---|---|---|---|"]
+    for row in read_rows(RESULTS):
+        cells = [" / ".join(f"{row[p][str(ms)]:.2f}" for ms in HORIZONS_MS) for p in ("srnn8", "256")]
+        lines.append(f"| {row['observed']} | {row['steps']} | {row['seed']} | {cells[0]} | {cells[1]} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("command", nargs="?", choices=["run", "table"], default="run")
+    parser.add_argument("--observed", type=int, default=10, help="observed frames (siMLPe's own: 50)")
+    parser.add_argument("--steps", type=int, default=40_000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--out", type=Path, help="also save the weights here")
+    args = parser.parse_args(argv)
+    if args.command == "table":
+        print(table())
+        return
+    network, seconds = train(args.observed, args.steps, args.seed, args.threads)
+    if args.out:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(network.state_dict(), args.out)
+    scores = {p: {str(ms): v for ms, v in horizons.items()} for p, horizons in score(network, args.observed).items()}
+    append_row(RESULTS, {"observed": args.observed, "steps": args.steps, "seed": args.seed,
+                         "parameters": sum(p.numel() for p in network.parameters()), "seconds": round(seconds),
+                         **scores})
+    print(table())
+
+
+if __name__ == "__main__":
+    main()

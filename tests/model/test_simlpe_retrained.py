@@ -1,0 +1,34 @@
+"""bench/simlpe_retrained.py retrains siMLPe from 10 frames; it is only the exact comparison if its network is
+siMLPe's: with the published weights it must forecast what the published graph does."""
+
+import numpy as np
+import onnxruntime
+import pytest
+import torch
+
+from bench.simlpe_retrained import SiMLPe, from_published_graph
+from tests.conftest import DATA_ROOT
+
+PEER = DATA_ROOT.parent / "peers" / "simlpe" / "simlpe_step.onnx"
+
+
+def test_the_reimplementation_with_the_published_weights_forecasts_what_the_published_graph_does():
+    if not PEER.exists():
+        pytest.skip(f"peer model not present at {PEER}")
+    network = from_published_graph(PEER)
+    assert sum(p.numel() for p in network.parameters()) == 137_580  # the paper's count
+    poses = np.random.default_rng(0).normal(scale=0.02, size=(4, 50, 66)).cumsum(axis=1).astype(np.float32)
+    published = onnxruntime.InferenceSession(str(PEER), providers=["CPUExecutionProvider"])
+    expected = published.run(None, {"motion_in": poses})[0]
+    with torch.no_grad():
+        forecast = network(torch.from_numpy(poses)).numpy()
+    assert np.abs(expected - poses[:, -1:]).max() > 0.01  # the published network moves the poses
+    np.testing.assert_allclose(forecast, expected, atol=1e-5)  # metres: 0.01 mm
+
+
+def test_a_fresh_network_starts_at_zero_velocity_and_refuses_fewer_frames_than_it_forecasts():
+    poses = torch.randn(3, 10, 66)
+    forecast = SiMLPe(10, 66)(poses)
+    torch.testing.assert_close(forecast, poses[:, -1:].expand(-1, 10, -1), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="got 5"):
+        SiMLPe(5, 66)
