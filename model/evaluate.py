@@ -82,7 +82,7 @@ def load_peer(path: Path, units: str = "m", history: int | None = None) -> tuple
 
     Its observed frames and horizon are read from the graph's shapes; `units` is what it computes in.
     `history` < its observed frames shows it only that many real frames, the earlier ones holding the first
-    of them still: what the peer makes of the 10 frames our models see, where the rest of its 2 s would be.
+    of them still: what the peer makes of only the 10 frames our models see.
     """
     import onnxruntime
 
