@@ -3,6 +3,7 @@ comparison for the service's 10-frame window, which the published checkpoint (50
 
     python bench/simlpe_retrained.py --observed 50     # its published setting: checks this reimplementation
     python bench/simlpe_retrained.py --observed 10     # the frames our models see
+    python bench/simlpe_retrained.py --observed 50 --checkpoint checkpoints/simlpe-observed50/last.pt  # resumable
     python bench/simlpe_retrained.py table
 
 The network is the peer's (siMLPe, Guo et al., WACV 2023, as in `../shared/peers/simlpe/simlpe_step.onnx`; a
@@ -32,15 +33,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.records import append_row, read_rows  # noqa: E402
 from model.batches import TrainingWindows  # noqa: E402
+from model.checkpoint import save_atomically  # noqa: E402
 from model.data import default_data_root, get_dataset, load_split  # noqa: E402
 from model.dct import dct_matrix  # noqa: E402
 from model.evaluation import evaluate, scorer  # noqa: E402
 from model.metrics import HORIZONS_MS  # noqa: E402
-from model.training import motion_loss  # noqa: E402
+from model.training import Augmenter, Recipe, motion_loss  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "simlpe_retrained.jsonl"
 STEP = 10  # future frames a forward pass forecasts
 MM_PER_M = 1000.0
+CHECKPOINT_EVERY = 1000  # steps between saves of a resumable run's state
 
 
 class SiMLPe(nn.Module):
@@ -100,30 +103,54 @@ def rollout(network: SiMLPe, observed: np.ndarray, horizon: int) -> np.ndarray:
     return (torch.cat(forecast, dim=1)[:, :horizon] * MM_PER_M).numpy()
 
 
-def train(observed: int, steps: int, seed: int, threads: int) -> tuple[SiMLPe, float]:
-    torch.manual_seed(seed)
-    torch.set_num_threads(threads)
+def training_windows(observed: int) -> TrainingWindows:
+    """Every window of observed + 10 frames of one 25 fps sampling of the training subjects, positions in mm."""
     spec = get_dataset("h36m")
     sequences = load_split(spec, "train", default_data_root())
-    windows = TrainingWindows.build(sequences, scorer(spec, "positions"), observed + STEP, 1, torch.device("cpu"))
+    return TrainingWindows.build(sequences, scorer(spec, "positions"), observed + STEP, 1, torch.device("cpu"))
+
+
+def train(windows: TrainingWindows, observed: int, steps: int, seed: int,
+          checkpoint: Path | None = None) -> tuple[SiMLPe, float]:
+    """The authors' recipe. With `checkpoint`, the run saves its whole state there every CHECKPOINT_EVERY steps
+    and resumes from it when it exists, so a run of hours can span sessions and end where one unbroken run would."""
+    torch.manual_seed(seed)
+    augment = Augmenter(get_dataset("h36m").skeleton, Recipe(reverse_probability=0.5))
     network = SiMLPe(observed, windows.rows.shape[1])
     optimizer = torch.optim.Adam(network.parameters(), lr=3e-4, weight_decay=1e-4)
     generator = torch.Generator().manual_seed(seed)
+    run = {"observed": observed, "steps": steps, "seed": seed}
+    first_step, earlier_seconds = 0, 0.0
+    if checkpoint is not None and checkpoint.exists():
+        state = torch.load(checkpoint, weights_only=False)
+        if state["run"] != run:
+            raise ValueError(f"{checkpoint} holds the run {state['run']}, not {run}")
+        network.load_state_dict(state["network"])
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        first_step, earlier_seconds = state["step"], state["seconds"]
+        print(f"resumed at step {first_step} of {steps}", flush=True)
     started = time.monotonic()
+
+    def seconds() -> float:
+        return earlier_seconds + time.monotonic() - started
+
     network.train()
-    for step in range(steps):
-        if step == steps * 3 // 4:
-            optimizer.param_groups[0]["lr"] = 1e-5
+    for step in range(first_step, steps):
+        optimizer.param_groups[0]["lr"] = 3e-4 if step < steps * 3 // 4 else 1e-5
         batch = windows.batch(torch.randint(len(windows), (256,), generator=generator)) / MM_PER_M
-        reversed_ = torch.rand(len(batch), generator=generator) < 0.5
-        batch = torch.where(reversed_[:, None, None], batch.flip(1), batch)
+        batch = augment(batch, generator)
         loss = motion_loss(network(batch[:, :observed]), batch[:, observed:], velocity_weight=1.0)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         if step % 2000 == 0 or step == steps - 1:
-            print(f"step {step}: loss {loss.item() * MM_PER_M:.2f} mm, {time.monotonic() - started:.0f} s", flush=True)
-    return network, time.monotonic() - started
+            print(f"step {step}: loss {loss.item() * MM_PER_M:.2f} mm, {seconds():.0f} s", flush=True)
+        done = step + 1
+        if checkpoint is not None and (done % CHECKPOINT_EVERY == 0 or done == steps):
+            save_atomically({"run": run, "step": done, "seconds": seconds(), "network": network.state_dict(),
+                             "optimizer": optimizer.state_dict(), "generator": generator.get_state()}, checkpoint)
+    return network, seconds()
 
 
 def score(network: SiMLPe, observed: int) -> dict:
@@ -150,11 +177,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
     parser.add_argument("--out", type=Path, help="also save the weights here")
+    parser.add_argument("--checkpoint", type=Path,
+                        help="save the run's state here as it goes, and resume from it if it exists")
     args = parser.parse_args(argv)
     if args.command == "table":
         print(table())
         return
-    network, seconds = train(args.observed, args.steps, args.seed, args.threads)
+    torch.set_num_threads(args.threads)
+    network, seconds = train(training_windows(args.observed), args.observed, args.steps, args.seed,
+                             args.checkpoint)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         torch.save(network.state_dict(), args.out)

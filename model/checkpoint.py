@@ -1,5 +1,5 @@
-"""Reading training checkpoints, running a network as a numpy predictor (evaluation, export, training),
-averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that travel back
+"""Reading and saving training checkpoints, running a network as a numpy predictor (evaluation, export,
+training), averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that travel back
 from a lent machine."""
 
 from __future__ import annotations
@@ -20,6 +20,19 @@ def read_checkpoint(path: Path) -> tuple[MGCNConfig, dict]:
     """A checkpoint's network config and its whole saved state (weights, and for last.pt what resuming needs)."""
     network, state = _read(path)
     return network.config, state
+
+
+def save_atomically(state: dict, path: Path) -> None:
+    """torch.save through a file beside `path`, renamed over it once whole: a run killed mid-save (a session's
+    end, SIGKILL) keeps its previous checkpoint to resume from, not a torn one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(path.name + ".partial")
+    try:
+        torch.save(state, partial)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    partial.replace(path)
 
 
 def load_checkpoint(path: Path) -> tuple[MGCN, dict]:

@@ -21,7 +21,7 @@ from torch import nn
 from tqdm import tqdm
 
 from model.batches import MAX_SPEED, TrainingWindows
-from model.checkpoint import read_checkpoint, torch_predictor
+from model.checkpoint import read_checkpoint, save_atomically, torch_predictor
 from model.data import DatasetSpec, default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
 from model.data.expmap_text import FRAME_STEP
@@ -426,8 +426,8 @@ class Run:
         }
         if score < self.best_score:
             self.best_score = score
-            torch.save({**weights, key: score}, self.best_path)
-        torch.save(resumable, self.last_path)
+            save_atomically({**weights, key: score}, self.best_path)
+        save_atomically(resumable, self.last_path)
 
     def train_epoch(self, progress: EpochProgress, stop_requested: Callable[[], bool]) -> bool:
         """Trains the epoch from its next batch; True when it stopped early (every process stops at the same

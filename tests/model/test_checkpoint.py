@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from model import build_model
-from model.checkpoint import average_checkpoints, load_checkpoint, main, torch_predictor, without_cancelled_biases
+from model.checkpoint import (average_checkpoints, load_checkpoint, main, save_atomically, torch_predictor,
+                              without_cancelled_biases)
 from model.export import parity_error, training_record
 from model.training import make_optimizer
 from tests.conftest import BUNDLED_MODELS
@@ -140,3 +141,15 @@ def test_runs_that_differ_only_in_dropout_average(tmp_path):
     assert load_checkpoint(twins[0])[0].config.dropout != load_checkpoint(twins[1])[0].config.dropout
     soup, _ = load_checkpoint(average_checkpoints(twins, tmp_path / "soup.pt"))
     assert soup.config.horizon == 25
+
+
+def test_a_save_that_fails_midway_leaves_the_previous_checkpoint_whole(tmp_path):
+    last = tmp_path / "run" / "last.pt"
+    save_atomically({"step": 1, "weights": torch.ones(3)}, last)
+    with pytest.raises(Exception):
+        save_atomically({"step": 2, "weights": torch.zeros(3), "unpicklable": lambda: None}, last)
+    kept = torch.load(last, weights_only=False)
+    assert kept["step"] == 1 and torch.equal(kept["weights"], torch.ones(3))
+    assert sorted(p.name for p in last.parent.iterdir()) == ["last.pt"]  # no partial file left behind
+    save_atomically({"step": 2}, last)
+    assert torch.load(last, weights_only=False) == {"step": 2}

@@ -32,3 +32,30 @@ def test_a_fresh_network_starts_at_zero_velocity_and_refuses_fewer_frames_than_i
     torch.testing.assert_close(forecast, poses[:, -1:].expand(-1, 10, -1), atol=1e-6, rtol=0)
     with pytest.raises(ValueError, match="got 5"):
         SiMLPe(5, 66)
+
+
+
+def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_does(tmp_path, monkeypatch):
+    import bench.simlpe_retrained as retrained
+    from model.batches import TrainingWindows
+
+    saves, save = [], retrained.save_atomically
+
+    def save_and_keep_a_copy(state: dict, path) -> None:
+        saves.append(state["step"])
+        save(state, path)
+        save(state, tmp_path / f"{state['step']}.pt")
+
+    monkeypatch.setattr(retrained, "CHECKPOINT_EVERY", 2)
+    monkeypatch.setattr(retrained, "save_atomically", save_and_keep_a_copy)
+    windows = TrainingWindows(rows=torch.randn(300, 96).cumsum(0), starts=torch.arange(280), steps=torch.arange(20))
+    unbroken, _ = retrained.train(windows, 10, steps=5, seed=3, checkpoint=tmp_path / "last.pt")
+    assert saves == [2, 4, 5]
+    (tmp_path / "2.pt").replace(tmp_path / "last.pt")  # as if stopped during step 3
+    resumed, _ = retrained.train(windows, 10, steps=5, seed=3, checkpoint=tmp_path / "last.pt")
+    assert saves == [2, 4, 5, 4, 5]
+    for name, weight in unbroken.state_dict().items():
+        torch.testing.assert_close(resumed.state_dict()[name], weight, atol=0, rtol=0, msg=name)
+    assert unbroken.spatial_out.weight.abs().max() > 1e-5  # it trained: from 1e-8-scale weights
+    with pytest.raises(ValueError, match="holds the run"):
+        retrained.train(windows, 10, steps=6, seed=3, checkpoint=tmp_path / "last.pt")
