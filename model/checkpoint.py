@@ -1,6 +1,6 @@
 """Reading and saving training checkpoints, running a network as a numpy predictor (evaluation, export,
-training), averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that travel back
-from a lent machine."""
+training), averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that
+travel back from a lent machine."""
 
 from __future__ import annotations
 
