@@ -187,8 +187,7 @@ def main(argv: list[str] | None = None) -> None:
     network, seconds = train(training_windows(args.observed), args.observed, args.steps, args.seed,
                              args.checkpoint)
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(network.state_dict(), args.out)
+        save_atomically(network.state_dict(), args.out)
     scores = {p: {str(ms): v for ms, v in horizons.items()} for p, horizons in score(network, args.observed).items()}
     append_row(RESULTS, {"observed": args.observed, "steps": args.steps, "seed": args.seed,
                          "parameters": sum(p.numel() for p in network.parameters()), "seconds": round(seconds),

@@ -1,5 +1,6 @@
 """bench/simlpe_retrained.py retrains siMLPe from 10 frames; it is only the exact comparison if its network is
-siMLPe's: with the published weights it must forecast what the published graph does."""
+siMLPe's: with the published weights it must forecast what the published graph does. Its 50-frame run spans
+sessions, so a resumed run must end where an unbroken one does."""
 
 import numpy as np
 import onnxruntime
@@ -34,7 +35,6 @@ def test_a_fresh_network_starts_at_zero_velocity_and_refuses_fewer_frames_than_i
         SiMLPe(5, 66)
 
 
-
 def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_does(tmp_path, monkeypatch):
     import bench.simlpe_retrained as retrained
     from model.batches import TrainingWindows
@@ -54,8 +54,9 @@ def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_doe
     (tmp_path / "2.pt").replace(tmp_path / "last.pt")  # as if stopped during step 3
     resumed, _ = retrained.train(windows, 10, steps=5, seed=3, checkpoint=tmp_path / "last.pt")
     assert saves == [2, 4, 5, 4, 5]
+    resumed_weights = resumed.state_dict()
     for name, weight in unbroken.state_dict().items():
-        torch.testing.assert_close(resumed.state_dict()[name], weight, atol=0, rtol=0, msg=name)
+        torch.testing.assert_close(resumed_weights[name], weight, atol=0, rtol=0, msg=name)
     assert unbroken.spatial_out.weight.abs().max() > 1e-5  # it trained: from 1e-8-scale weights
     with pytest.raises(ValueError, match="holds the run"):
         retrained.train(windows, 10, steps=6, seed=3, checkpoint=tmp_path / "last.pt")
