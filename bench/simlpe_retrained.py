@@ -4,6 +4,7 @@ comparison for the service's 10-frame window, which the published checkpoint (50
     python bench/simlpe_retrained.py --observed 50     # its published setting: checks this reimplementation
     python bench/simlpe_retrained.py --observed 10     # the frames our models see
     python bench/simlpe_retrained.py --observed 50 --checkpoint checkpoints/simlpe-observed50/last.pt  # resumable
+    python bench/simlpe_retrained.py score --checkpoint checkpoints/simlpe-observed50/last.pt  # a run so far
     python bench/simlpe_retrained.py table
 
 The network is the peer's (siMLPe, Guo et al., WACV 2023, as in `../shared/peers/simlpe/simlpe_step.onnx`; a
@@ -154,24 +155,43 @@ def train(windows: TrainingWindows, observed: int, steps: int, seed: int,
 
 
 def score(network: SiMLPe, observed: int) -> dict:
+    """S11 32-joint MPJPE (mm) per protocol and horizon, keyed as a results row stores them (ms as text)."""
     spec = get_dataset("h36m")
     results = evaluate(lambda poses: rollout(network, poses, 25), spec, load_split(spec, "val"), 25,
                        ("srnn8", "256"), observed_frames=observed)
-    return {protocol: results[protocol]["average"]["model"]["full"] for protocol in ("srnn8", "256")}
+    return {protocol: {str(ms): mm for ms, mm in results[protocol]["average"]["model"]["full"].items()}
+            for protocol in ("srnn8", "256")}
+
+
+def _cells(scores: dict) -> list[str]:
+    """One row's scores, srnn8 then 256, as the table's cells."""
+    return [" / ".join(f"{scores[p][str(ms)]:.2f}" for ms in HORIZONS_MS) for p in ("srnn8", "256")]
 
 
 def table() -> str:
     lines = ["| observed frames | steps | seed | srnn8 " + " / ".join(map(str, HORIZONS_MS)) + " | 256 |",
              "|---|---|---|---|---|"]
     for row in read_rows(RESULTS):
-        cells = [" / ".join(f"{row[p][str(ms)]:.2f}" for ms in HORIZONS_MS) for p in ("srnn8", "256")]
+        cells = _cells(row)
         lines.append(f"| {row['observed']} | {row['steps']} | {row['seed']} | {cells[0]} | {cells[1]} |")
     return "\n".join(lines)
 
 
+def score_checkpoint(checkpoint: Path) -> str:
+    """A resumable run's weights as they stand, scored like a finished run's but not recorded: how a run of
+    hours is going before it ends."""
+    state = torch.load(checkpoint, weights_only=False)
+    run = state["run"]
+    network = SiMLPe(run["observed"], state["network"]["spatial_in.weight"].shape[0])
+    network.load_state_dict(state["network"])
+    cells = _cells(score(network, run["observed"]))
+    return f"{checkpoint}: step {state['step']} of {run['steps']}, srnn8 {cells[0]}, 256 {cells[1]}"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("command", nargs="?", choices=["run", "table"], default="run")
+    parser.add_argument("command", nargs="?", choices=["run", "table", "score"], default="run",
+                        help="score: the weights of --checkpoint as they stand, not recorded")
     parser.add_argument("--observed", type=int, default=10, help="observed frames (siMLPe's own: 50)")
     parser.add_argument("--steps", type=int, default=40_000)
     parser.add_argument("--seed", type=int, default=0)
@@ -184,14 +204,18 @@ def main(argv: list[str] | None = None) -> None:
         print(table())
         return
     torch.set_num_threads(args.threads)
+    if args.command == "score":
+        if args.checkpoint is None:
+            parser.error("score needs --checkpoint")
+        print(score_checkpoint(args.checkpoint))
+        return
     network, seconds = train(training_windows(args.observed), args.observed, args.steps, args.seed,
                              args.checkpoint)
     if args.out:
         save_atomically(network.state_dict(), args.out)
-    scores = {p: {str(ms): v for ms, v in horizons.items()} for p, horizons in score(network, args.observed).items()}
     append_row(RESULTS, {"observed": args.observed, "steps": args.steps, "seed": args.seed,
                          "parameters": sum(p.numel() for p in network.parameters()), "seconds": round(seconds),
-                         **scores})
+                         **score(network, args.observed)})
     print(table())
 
 

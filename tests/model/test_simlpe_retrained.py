@@ -2,13 +2,18 @@
 siMLPe's: with the published weights it must forecast what the published graph does. Its 50-frame run spans
 sessions, so a resumed run must end where an unbroken one does."""
 
+import json
+import re
+
 import numpy as np
 import onnxruntime
 import pytest
 import torch
 
+import bench.simlpe_retrained as retrained
 from bench.simlpe_retrained import SiMLPe, from_published_graph
-from tests.conftest import DATA_ROOT
+from model.metrics import HORIZONS_MS
+from tests.conftest import DATA_ROOT, require_data
 
 PEER = DATA_ROOT.parent / "peers" / "simlpe" / "simlpe_step.onnx"
 
@@ -36,7 +41,6 @@ def test_a_fresh_network_starts_at_zero_velocity_and_refuses_fewer_frames_than_i
 
 
 def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_does(tmp_path, monkeypatch):
-    import bench.simlpe_retrained as retrained
     from model.batches import TrainingWindows
 
     saves, save = [], retrained.save_atomically
@@ -60,3 +64,20 @@ def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_doe
     assert unbroken.spatial_out.weight.abs().max() > 1e-5  # it trained: from 1e-8-scale weights
     with pytest.raises(ValueError, match="holds the run"):
         retrained.train(windows, 10, steps=6, seed=3, checkpoint=tmp_path / "last.pt")
+
+
+def test_a_checkpoint_holding_the_published_weights_scores_the_published_s11_row(tmp_path):
+    """`score --checkpoint` is how a run of hours is judged before it ends: its windows (50 frames before the
+    scored future), its 25-frame rollout and its averages must give the peer's own measured table."""
+    require_data("h36m", "S11")
+    if not PEER.exists():
+        pytest.skip(f"peer model not present at {PEER}")
+    torch.save({"run": {"observed": 50, "steps": 40_000, "seed": 0}, "step": 40_000,
+                "network": from_published_graph(PEER).state_dict()}, tmp_path / "last.pt")
+    line = retrained.score_checkpoint(tmp_path / "last.pt")
+    scored = re.search(r"step 40000 of 40000, srnn8 (.+), 256 (.+)$", line)
+    assert scored, line
+    for protocol, cells in zip(("srnn8", "256"), scored.groups()):
+        rows = json.loads((PEER.parent / f"S11_{protocol}.json").read_text())["rows"].values()
+        published = [np.mean([row["simlpe32"][str(ms)] for row in rows]) for ms in HORIZONS_MS]
+        np.testing.assert_allclose([float(c) for c in cells.split(" / ")], published, atol=0.02, err_msg=protocol)
