@@ -1,6 +1,7 @@
 """bench/simlpe_retrained.py retrains siMLPe from 10 frames; it is only the exact comparison if its network is
 siMLPe's: with the published weights it must forecast what the published graph does. Its 50-frame run spans
-sessions, so a resumed run must end where an unbroken one does."""
+sessions, so a resumed run must end where an unbroken one does, and a saved state must score as the peer's own
+table does."""
 
 import json
 import re
