@@ -177,15 +177,13 @@ def table() -> str:
     return "\n".join(lines)
 
 
-def score_checkpoint(checkpoint: Path) -> str:
+def score_checkpoint(checkpoint: Path) -> tuple[dict, dict]:
     """A resumable run's weights as they stand, scored like a finished run's but not recorded: how a run of
-    hours is going before it ends."""
+    hours is going before it ends. Returns the saved state (its run and steps done) and the scores."""
     state = torch.load(checkpoint, weights_only=False)
-    run = state["run"]
-    network = SiMLPe(run["observed"], state["network"]["spatial_in.weight"].shape[0])
+    network = SiMLPe(state["run"]["observed"], state["network"]["spatial_in.weight"].shape[0])
     network.load_state_dict(state["network"])
-    cells = _cells(score(network, run["observed"]))
-    return f"{checkpoint}: step {state['step']} of {run['steps']}, srnn8 {cells[0]}, 256 {cells[1]}"
+    return state, score(network, state["run"]["observed"])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -207,7 +205,9 @@ def main(argv: list[str] | None = None) -> None:
     if args.command == "score":
         if args.checkpoint is None:
             parser.error("score needs --checkpoint")
-        print(score_checkpoint(args.checkpoint))
+        state, scores = score_checkpoint(args.checkpoint)
+        cells = _cells(scores)
+        print(f"{args.checkpoint}: step {state['step']} of {state['run']['steps']}, srnn8 {cells[0]}, 256 {cells[1]}")
         return
     network, seconds = train(training_windows(args.observed), args.observed, args.steps, args.seed,
                              args.checkpoint)

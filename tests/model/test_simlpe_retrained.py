@@ -4,7 +4,6 @@ sessions, so a resumed run must end where an unbroken one does, and a saved stat
 table does."""
 
 import json
-import re
 
 import numpy as np
 import onnxruntime
@@ -13,6 +12,7 @@ import torch
 
 import bench.simlpe_retrained as retrained
 from bench.simlpe_retrained import SiMLPe, from_published_graph
+from model.batches import TrainingWindows
 from model.metrics import HORIZONS_MS
 from tests.conftest import DATA_ROOT, require_data
 
@@ -42,8 +42,6 @@ def test_a_fresh_network_starts_at_zero_velocity_and_refuses_fewer_frames_than_i
 
 
 def test_a_run_resumed_from_a_mid_run_checkpoint_ends_where_the_unbroken_run_does(tmp_path, monkeypatch):
-    from model.batches import TrainingWindows
-
     saves, save = [], retrained.save_atomically
 
     def save_and_keep_a_copy(state: dict, path) -> None:
@@ -75,10 +73,10 @@ def test_a_checkpoint_holding_the_published_weights_scores_the_published_s11_row
         pytest.skip(f"peer model not present at {PEER}")
     torch.save({"run": {"observed": 50, "steps": 40_000, "seed": 0}, "step": 40_000,
                 "network": from_published_graph(PEER).state_dict()}, tmp_path / "last.pt")
-    line = retrained.score_checkpoint(tmp_path / "last.pt")
-    scored = re.search(r"step 40000 of 40000, srnn8 (.+), 256 (.+)$", line)
-    assert scored, line
-    for protocol, cells in zip(("srnn8", "256"), scored.groups()):
+    state, scores = retrained.score_checkpoint(tmp_path / "last.pt")
+    assert state["step"] == 40_000
+    for protocol in ("srnn8", "256"):
         rows = json.loads((PEER.parent / f"S11_{protocol}.json").read_text())["rows"].values()
         published = [np.mean([row["simlpe32"][str(ms)] for row in rows]) for ms in HORIZONS_MS]
-        np.testing.assert_allclose([float(c) for c in cells.split(" / ")], published, atol=0.02, err_msg=protocol)
+        np.testing.assert_allclose([scores[protocol][str(ms)] for ms in HORIZONS_MS], published, atol=0.02,
+                                   err_msg=protocol)
