@@ -1,13 +1,13 @@
 """Reading and saving training checkpoints, running a network as a numpy predictor (evaluation, export,
 training), averaging the weights of runs of one network, and splitting a checkpoint's weights into parts that
-travel back from a lent machine."""
+travel back from a remote GPU machine."""
 
 from __future__ import annotations
 
 import argparse
 import io
+from collections.abc import Callable, Collection
 from pathlib import Path
-from typing import Callable, Collection
 
 import numpy as np
 import torch
@@ -23,8 +23,8 @@ def read_checkpoint(path: Path) -> tuple[MGCNConfig, dict]:
 
 
 def save_atomically(state: dict, path: Path) -> None:
-    """torch.save through a file beside `path`, renamed over it once whole: a run killed mid-save (a session's
-    end, SIGKILL) keeps its previous checkpoint to resume from, not a torn one."""
+    """torch.save through a file beside `path`, renamed over it once whole: a run killed mid-save (a time limit,
+    SIGKILL) keeps its previous checkpoint to resume from, not a torn one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(path.name + ".partial")
     try:
@@ -36,10 +36,25 @@ def save_atomically(state: dict, path: Path) -> None:
 
 
 def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
-    """The network of a checkpoint in eval mode (the weights it was selected with), and its saved state."""
+    """The network of a checkpoint in eval mode (the weights it was selected with), and its saved state.
+    Half-precision weights (`mgcn-checkpoint weights`) are widened to float32."""
     network, state = _read(path)
-    network.load_state_dict(state["model"])
+    network.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
     return network.eval(), state
+
+
+RECORD_KEYS = ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args", "val_mpjpe_mm",
+               "averaged_from")  # what a shipped network keeps of its run: its network and how it was trained
+
+
+def save_weights(checkpoint: Path, out: Path, half: bool = False) -> Path:
+    """A checkpoint's selected weights with its training record, and nothing a resume needs (no optimiser,
+    schedule or RNG state): what the repository keeps of a shipped network, for fine-tuning. `half` stores
+    them in float16 (half the bytes; forecasts move by about 1e-3 of the poses' scale)."""
+    network, state = load_checkpoint(checkpoint)
+    weights = {k: v.half() if half and v.is_floating_point() else v for k, v in network.state_dict().items()}
+    save_atomically({k: state[k] for k in RECORD_KEYS if k in state} | {"model": weights}, out)
+    return out
 
 
 def _read(path: Path) -> tuple[MGCN, dict]:
@@ -138,7 +153,7 @@ PART_BYTES = 15 * 2**20  # the device tool brings back files of at most 16 MiB
 
 
 def split_checkpoint(path: Path, folder: Path, part_bytes: int = PART_BYTES) -> list[Path]:
-    """A checkpoint's evaluation weights in float16, in parts small enough to travel back from a lent machine
+    """A checkpoint's evaluation weights in float16, in parts small enough to travel back from a remote GPU machine
     (`paper` is 89 MB in float32); join_checkpoint puts them together again."""
     state = torch.load(path, map_location="cpu", weights_only=False)
     slim = {k: state[k] for k in ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args",
@@ -166,9 +181,10 @@ def join_checkpoint(parts: list[Path], out: Path) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Average the weights of runs of one "
-                                     "network, or split a checkpoint's weights (float16) into parts that a lent "
-                                     "machine's 16 MiB file limit lets back, or join them.")
+    parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Keep a checkpoint's weights alone, "
+                                     "average the weights of runs of one network, or split a checkpoint's weights "
+                                     "(float16) into parts that a remote machine's 16 MiB file limit lets back, or "
+                                     "join them.")
     commands = parser.add_subparsers(dest="command", required=True)
     split = commands.add_parser("split")
     split.add_argument("checkpoint", type=Path)
@@ -176,6 +192,10 @@ def main(argv: list[str] | None = None) -> None:
     join = commands.add_parser("join")
     join.add_argument("parts", type=Path, nargs="+")
     join.add_argument("--out", type=Path, required=True)
+    weights = commands.add_parser("weights", help="a checkpoint's weights and training record alone")
+    weights.add_argument("checkpoint", type=Path)
+    weights.add_argument("--out", type=Path, required=True)
+    weights.add_argument("--half", action="store_true", help="store the weights in float16")
     average = commands.add_parser("average")
     average.add_argument("checkpoints", type=Path, nargs="+")
     average.add_argument("--out", type=Path, required=True)
@@ -185,6 +205,8 @@ def main(argv: list[str] | None = None) -> None:
             print(average_checkpoints(args.checkpoints, args.out))
         except ValueError as error:
             parser.error(str(error))
+    elif args.command == "weights":
+        print(save_weights(args.checkpoint, args.out, args.half))
     elif args.command == "split":
         for part in split_checkpoint(args.checkpoint, args.folder):
             print(part)
