@@ -1,11 +1,11 @@
 """Load generator: N websocket sessions streaming poses at 25 fps, plus HTTP predictions, on loopback.
 
-    python bench/load.py --sessions 50 --duration 30            # one run
-    python bench/load.py --sweep 10 20 30 40 50 60 --duration 20 # the largest N with p99 < 40 ms, no errors
-    python bench/load.py --sweep 40 50 60 --repeats 5             # the same, judged on the median run
-    python bench/load.py --sessions 40 --duration 600 --rss-every 10  # soak
-    python bench/load.py --workers 2 --sweep 60 80 100 --repeats 5  # mgcn-serve --workers 2 (with a Redis)
-    python bench/load.py --balancer --sweep 60 80 100 --repeats 5   # two replicas behind HAProxy (and Redis)
+    python -m bench.load --sessions 50 --duration 30             # one run
+    python -m bench.load --sweep 10 20 30 40 50 60 --duration 20  # the largest N with p99 < 40 ms, no errors
+    python -m bench.load --sweep 40 50 60 --repeats 5             # the same, judged on the median run
+    python -m bench.load --sessions 40 --duration 600 --rss-every 10  # soak
+    python -m bench.load --workers 2 --sweep 60 80 100 --repeats 5  # mgcn-serve --workers 2 (with a Redis)
+    python -m bench.load --balancer --sweep 60 80 100 --repeats 5   # two replicas behind HAProxy (and Redis)
 
 Starts mgcn-serve itself (loopback only; with --workers N > 1 or --balancer also a redis-server, and HAProxy
 running deploy/haproxy.cfg), bounded in count and time, and stops by itself. Reports end-to-end latency
@@ -14,12 +14,16 @@ CPU time of every serving process together (workers, replicas, balancer, Redis).
 processes' main threads (mgcn-serve's event loop; also Redis' and HAProxy's where they run) and their other
 threads (mgcn-serve's inference lanes), per pose and per prediction, so a run shows whether the serving code
 or the model is what fills the cores.
+
+Results go to bench/results/load.json, one key per kind of run (single, sweep, soak, workers, balancer): a
+run replaces the last run of its kind and keeps the others.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import os
 import resource
@@ -27,28 +31,27 @@ import socket
 import struct
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import websockets
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from service.registry import ModelCard  # noqa: E402
+from bench.records import RESULTS, ROOT, command_line, update_key
+from service.core.card import ModelCard
 
 try:  # the load generator shares the server's cores, so it should spend as little CPU as it can
     from uvloop import run as run_event_loop
 except ImportError:  # uvloop is not built for every platform
     from asyncio import run as run_event_loop
 
-ROOT = Path(__file__).resolve().parents[1]
 POSE = struct.Struct("<q")
 PREDICTION = struct.Struct("<qf")
 FPS = 25
 LATE_MS = 40.0
+SOAK_S = 300.0  # a run of one session count this long is a soak: it watches memory, not capacity
 
 
 def free_port() -> int:
@@ -81,8 +84,7 @@ class Deployment:
         self.processes: list[subprocess.Popen] = []
 
     def _spawn(self, command: list[str], env: dict) -> subprocess.Popen:
-        process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=tempfile.TemporaryFile(),
-                                   stderr=subprocess.STDOUT)
+        process = subprocess.Popen(command, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
         self.processes.append(process)
         return process
 
@@ -96,8 +98,8 @@ class Deployment:
             self.env["MGCN_SESSION_STORE"] = f"redis://127.0.0.1:{redis_port}/0"
         replicas = [free_port() for _ in range(2 if self.balancer else 1)]
         for port in replicas:
-            self._spawn([sys.executable, "-m", "service.cli", "--port", str(port), "--workers", str(self.workers)],
-                        self.env)
+            self._spawn([sys.executable, "-m", "service.process.cli", "--port", str(port),
+                         "--workers", str(self.workers)], self.env)
         for port in replicas:
             _wait_ready(f"http://127.0.0.1:{port}/readyz", "mgcn-serve", self.processes)
         if not self.balancer:
@@ -283,12 +285,12 @@ def flop_ceiling(card: ModelCard, raw: dict) -> float:
     return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
 
 
-def print_row(r: dict) -> None:
-    print(f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
+def markdown_row(r: dict) -> str:
+    return (f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
           f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
           f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} | {r['server_cores']:.2f} | "
           f"{r['event_loop_cores']:.2f} | {r['event_loop_cpu_us_per_pose']:.0f} | "
-          f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} |", flush=True)
+          f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} |")
 
 
 def _setting(text: str) -> tuple[str, str]:
@@ -309,7 +311,7 @@ def server_env(args: argparse.Namespace) -> dict[str, str]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_line("bench.load", __doc__)
     parser.add_argument("--sessions", type=int, default=50)
     parser.add_argument("--sweep", type=int, nargs="+", help="session counts to try, in order")
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
@@ -323,7 +325,8 @@ def main() -> None:
     add_server_env_flag(parser)
     parser.add_argument("--workers", type=int, default=1, help="mgcn-serve --workers (more than one: with Redis)")
     parser.add_argument("--balancer", action="store_true", help="two replicas behind HAProxy (deploy/haproxy.cfg)")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "load.json",
+                        help="the results document; this run replaces its kind's key (default: %(default)s)")
     args = parser.parse_args()
     duration = min(args.duration, 900.0)
     card, raw_card = read_card(args.model)
@@ -335,12 +338,12 @@ def main() -> None:
               "server CPU us/message | server cores | of which event loops | event loop us/pose | "
               "inference lanes us/prediction | load client cores |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
-        for _ in range(max(1, args.repeats)):
-            for sessions in args.sweep or [args.sessions]:
-                result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,
-                                                 args.rss_every))
-                results.append(result)
-                print_row(result)
+        counts = [s for _ in range(max(1, args.repeats)) for s in args.sweep or [args.sessions]]
+        for sessions in tqdm(counts, desc="load runs", unit="run"):
+            result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,
+                                             args.rss_every))
+            results.append(result)
+            tqdm.write(markdown_row(result))
     finally:
         deployment.stop()
     summary = summarise(results)
@@ -350,12 +353,21 @@ def main() -> None:
     ceiling = flop_ceiling(card, raw_card)
     print(f"\nlargest N with p99 < {LATE_MS:.0f} ms and no errors: {max(held) if held else 'none'}; "
           f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"model": args.model, "workers": args.workers, "balancer": args.balancer,
-                                         "runs": results, "summary": summary,
-                                         "largest_n": max(held) if held else None,
-                                         "flop_ceiling_sessions": ceiling}, indent=1))
+    update_key(args.json, run_kind(args, duration),
+               {"model": args.model, "workers": args.workers, "balancer": args.balancer, "runs": results,
+                "summary": summary, "largest_n": max(held) if held else None, "flop_ceiling_sessions": ceiling})
+
+
+def run_kind(args: argparse.Namespace, duration: float) -> str:
+    """This run's key in the results document: how it is deployed where that is not one process, else what
+    it does (a sweep of counts, a soak, or a single count)."""
+    if args.balancer:
+        return "balancer"
+    if args.workers > 1:
+        return "workers"
+    if args.sweep:
+        return "sweep"
+    return "soak" if duration >= SOAK_S else "single"
 
 
 def summarise(results: list[dict]) -> list[dict]:
@@ -364,10 +376,7 @@ def summarise(results: list[dict]) -> list[dict]:
     rows = []
     for sessions in sorted({r["sessions"] for r in results}):
         runs = [r for r in results if r["sessions"] == sessions]
-
-        def median(key: str) -> float:
-            return float(np.median([r[key] for r in runs]))
-
+        median = functools.partial(_median, runs)
         rows.append({
             "sessions": sessions, "runs": len(runs), "median_p50_ms": median("p50_ms"),
             "median_p99_ms": median("p99_ms"), "min_p99_ms": min(r["p99_ms"] for r in runs),
@@ -378,6 +387,10 @@ def summarise(results: list[dict]) -> list[dict]:
             "median_server_cores": median("server_cores"), "median_load_client_cores": median("load_client_cores"),
         })
     return rows
+
+
+def _median(runs: list[dict], key: str) -> float:
+    return float(np.median([r[key] for r in runs]))
 
 
 def print_summary(summary: list[dict]) -> None:

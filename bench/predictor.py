@@ -1,15 +1,17 @@
 """Predictor benchmark: onnxruntime latency and throughput per preset and horizon, against the GEMM peak
 and PyTorch eager measured in the same run, plus optional dynamic INT8 with its MPJPE cost.
 
-    python bench/predictor.py --json bench/results/predictor.json
+    python -m bench.predictor                       # every preset and horizon, and the peer if present
+    python -m bench.predictor --presets small --int8
 
-Not a test: run it on an otherwise idle machine; it prints a markdown table and writes JSON.
+Not a test: run it on an otherwise idle machine; it prints a markdown table and writes JSON
+(bench/results/predictor.json unless --json says otherwise).
 """
 
 from __future__ import annotations
 
-import argparse
 import collections
+import functools
 import json
 import os
 import statistics
@@ -23,13 +25,13 @@ import numpy as np
 import onnxruntime
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from model import build_model  # noqa: E402
-from model.export import export_onnx, fold_batch_norms  # noqa: E402
-from model.info import cost  # noqa: E402
-from service.registry import session_options  # noqa: E402
+from bench.records import PEERS, RESULTS, ROOT, command_line, write_json
+from model import build_model
+from model.export import export_onnx, fold_batch_norms
+from model.info import cost
+from service.core.onnx_options import session_options
 
 BATCHES = (1, 8, 32, 64)
 
@@ -98,6 +100,11 @@ def session(path: Path, threads: int) -> onnxruntime.InferenceSession:
                                         providers=["CPUExecutionProvider"])
 
 
+def predictor(ort: onnxruntime.InferenceSession):
+    """The graph as model.evaluation scores a predictor: windows in, forecast out."""
+    return lambda windows: ort.run(None, {"poses": windows.astype(np.float32)})[0]
+
+
 def latencies_ms(run, repeats: int) -> list[float]:
     return paired_latencies_ms([run], repeats)[0]
 
@@ -141,7 +148,8 @@ def bench_model(preset: str, horizon: int, threads: int, repeats: int, folder: P
     row["ort_speedup_vs_eager"] = row["torch_eager_p50_ms"] / row["p50_ms"]
     for batch in BATCHES:
         windows = np.repeat(single, batch, axis=0)
-        times = latencies_ms(lambda: ort.run(None, {"poses": windows}), max(10, repeats // max(1, batch // 4)))
+        times = latencies_ms(functools.partial(ort.run, None, {"poses": windows}),
+                             max(10, repeats // max(1, batch // 4)))
         seconds = statistics.median(times) / 1000
         row[f"throughput_b{batch}"] = batch / seconds
         row[f"gflops_b{batch}"] = flops * batch / seconds / 1e9
@@ -168,21 +176,21 @@ def bench_int8(models_dir: Path, threads: int, repeats: int, folder: Path) -> li
     from model.evaluation import evaluate
 
     rows = []
-    for path, card in position_models(models_dir):  # scored in mm here
+    for path, card in tqdm(position_models(models_dir), desc="int8", unit="model"):  # scored in mm here
         quantised = folder / f"{path.stem}.int8.onnx"
         quantize_dynamic(str(path), str(quantised), weight_type=QuantType.QInt8)
         row = {"model": card["name"]}
         single = np.zeros((1, 10, 3 * len(card["skeleton"]["joint_names"])), np.float32)
         for label, p in (("fp32", path), ("int8", quantised)):
             s = session(p, threads)
-            row[f"{label}_p50_ms"] = statistics.median(latencies_ms(lambda: s.run(None, {"poses": single}), repeats))
+            row[f"{label}_p50_ms"] = statistics.median(latencies_ms(functools.partial(s.run, None, {"poses": single}),
+                                                                    repeats))
             spec = get_dataset(card["dataset"])
             try:
                 sequences = load_split(spec, "val", default_data_root())
             except FileNotFoundError:
                 continue
-            results = evaluate(lambda x: s.run(None, {"poses": x.astype(np.float32)})[0], spec, sequences,
-                               card["horizon"], (spec.validation_protocol,))
+            results = evaluate(predictor(s), spec, sequences, card["horizon"], (spec.validation_protocol,))
             average = results[spec.validation_protocol]["average"]["model"]["full"]
             row[f"{label}_val_mm"] = float(np.mean(list(average.values())))
         if "int8_val_mm" in row:
@@ -196,17 +204,19 @@ PEER_GRAPHS = {10: "simlpe_step.onnx", 25: "simlpe_rollout25.onnx"}  # the peer'
 
 
 def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> list[dict]:
-    """Batch-1 latency of each shipped Human3.6M model against the peer's graph for the same horizon,
-    timed in alternating blocks in this run: the cost budget is at most 2x the peer's p50."""
+    """Batch-1 latency of each shipped Human3.6M position model (the peer forecasts positions) against the
+    peer's graph for the same horizon, timed in alternating blocks in this run: the cost budget is at most 2x
+    the peer's p50."""
     rows = []
-    for path, card in position_models(models_dir, "h36m-*.onnx"):  # the peer forecasts positions
+    for path, card in tqdm(position_models(models_dir, "h36m-*.onnx"), desc="beside the peer", unit="model"):
         peer_path = peer_dir / PEER_GRAPHS[card["horizon"]]
         ours, theirs = session(path, threads), session(peer_path, threads)
         peer_input = theirs.get_inputs()[0]
         poses = np.random.default_rng(0).normal(scale=300, size=(1, card["input_frames"], 66)).astype(np.float32)
         history = np.random.default_rng(0).normal(scale=0.3, size=(1, peer_input.shape[1], 66)).astype(np.float32)
-        ours_ms, peer_ms = paired_latencies_ms([lambda: ours.run(None, {"poses": poses}),
-                                                lambda: theirs.run(None, {peer_input.name: history})], repeats)
+        ours_ms, peer_ms = paired_latencies_ms([functools.partial(ours.run, None, {"poses": poses}),
+                                                functools.partial(theirs.run, None, {peer_input.name: history})],
+                                               repeats)
         rows.append({"model": card["name"], "horizon": card["horizon"], "p50_ms": statistics.median(ours_ms),
                      "peer": peer_path.name, "peer_p50_ms": statistics.median(peer_ms),
                      "ratio": statistics.median(ours_ms) / statistics.median(peer_ms)})
@@ -214,25 +224,26 @@ def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_line("bench.predictor", __doc__)
     parser.add_argument("--presets", nargs="+", default=["small", "paper"])
     parser.add_argument("--horizons", nargs="+", type=int, default=[10, 25])
     parser.add_argument("--threads", type=int, default=os.cpu_count())
     parser.add_argument("--repeats", type=int, default=300, help="timed runs for batch-1 latency")
     parser.add_argument("--int8", action="store_true", help="also quantise the shipped models (dynamic INT8)")
-    parser.add_argument("--models", type=Path, default=Path(__file__).resolve().parents[1] / "service" / "models")
-    parser.add_argument("--peer", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "peers" / "simlpe",
+    parser.add_argument("--models", type=Path, default=ROOT / "service" / "models")
+    parser.add_argument("--peer", type=Path, default=PEERS,
                         help="folder of the peer's ONNX graphs, timed beside the shipped models (skipped if absent)")
     parser.add_argument("--peer-threads", type=int, default=1,
                         help="threads for the side-by-side peer timing (1: the service's default per batch)")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "predictor.json", help="default: %(default)s")
     args = parser.parse_args()
 
     peak = gemm_peak_gflops(args.threads)
     print(f"numpy float32 GEMM peak on {args.threads} threads: {peak:.1f} GFLOP/s")
     with tempfile.TemporaryDirectory() as tmp:
+        grid = [(p, h) for p in args.presets for h in args.horizons]
         rows = [bench_model(p, h, args.threads, args.repeats, Path(tmp), peak)
-                for p in args.presets for h in args.horizons]
+                for p, h in tqdm(grid, desc="presets x horizons", unit="model")]
         int8 = bench_int8(args.models, args.threads, args.repeats, Path(tmp)) if args.int8 else []
     peer = bench_peer(args.models, args.peer, args.peer_threads, args.repeats) if args.peer.is_dir() else []
     print("\n| preset | T | MFLOP | p50 ms | p99 ms | eager p50 ms | ORT/eager | pred/s b1 | b8 | b32 | b64 "
@@ -245,18 +256,18 @@ def main() -> None:
               f"{r['gflops_b32']:.1f} | {100 * r['peak_fraction_b32']:.0f}% | {r['p50_over_floor']:.2f} | "
               f"{r['shape_floor_ms']:.2f} | {r['p50_over_shape_floor']:.2f} |")
     if int8:
-        print("\n| model | fp32 p50 ms | int8 p50 ms | fp32 val mm | int8 val mm | MPJPE cost |\n|---|---|---|---|---|---|")
+        print("\n| model | fp32 p50 ms | int8 p50 ms | fp32 val mm | int8 val mm | MPJPE cost |\n"
+              "|---|---|---|---|---|---|")
         for r in int8:
-            print(f"| {r['model']} | {r['fp32_p50_ms']:.3f} | {r['int8_p50_ms']:.3f} | {r.get('fp32_val_mm', float('nan')):.2f} | "
-                  f"{r.get('int8_val_mm', float('nan')):.2f} | {r.get('mpjpe_cost_pct', float('nan')):+.2f}% |")
+            print(f"| {r['model']} | {r['fp32_p50_ms']:.3f} | {r['int8_p50_ms']:.3f} | "
+                  f"{r.get('fp32_val_mm', float('nan')):.2f} | {r.get('int8_val_mm', float('nan')):.2f} | "
+                  f"{r.get('mpjpe_cost_pct', float('nan')):+.2f}% |")
     if peer:
         print("\n| shipped model | p50 ms | peer graph | peer p50 ms | ratio (budget <= 2x) |\n|---|---|---|---|---|")
         for r in peer:
             print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['peer']} | {r['peer_p50_ms']:.3f} | {r['ratio']:.2f}x |")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"gemm_peak_gflops": peak, "threads": args.threads, "models": rows,
-                                         "int8": int8, "peer": peer}, indent=1))
+    write_json(args.json, {"gemm_peak_gflops": peak, "threads": args.threads, "models": rows, "int8": int8,
+                           "peer": peer})
 
 
 if __name__ == "__main__":

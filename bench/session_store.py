@@ -1,7 +1,7 @@
 """What the Redis session store costs: HTTP session appends against the memory store and against Redis, timed
 in alternating blocks in one run, and the appends/s one Redis sustains (the capacity plan's limit).
 
-    python bench/session_store.py --appends 2000 --rounds 5 --json bench/results/session_store.json
+    python -m bench.session_store --appends 2000 --rounds 5    # writes bench/results/session_store.json
 
 Starts a redis-server and two mgcn-serve processes (memory store, Redis store) on loopback, one client at a
 time, keep-alive, one pose per append with a full window (so every append also predicts, as in use).
@@ -9,25 +9,22 @@ time, keep-alive, one pose per append with a full window (so every append also p
 
 from __future__ import annotations
 
-import argparse
 import asyncio
-import json
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from bench.load import Deployment, free_port, process_stats  # noqa: E402
-from service.frames import PoseFormat  # noqa: E402
-from service.redis_store import RedisSessionStore  # noqa: E402
-from service.registry import ModelRegistry  # noqa: E402
-from service.settings import Settings  # noqa: E402
+from bench.load import Deployment, free_port, process_stats
+from bench.records import RESULTS, command_line, write_json
+from service.core.frames import PoseFormat
+from service.runtime.registry import ModelRegistry
+from service.settings import Settings
+from service.stores.redis_store import RedisSessionStore
 
 
 def append_latencies_ms(base: str, appends: int) -> list[float]:
@@ -66,12 +63,12 @@ async def redis_appends_per_s(url: str, clients: int, seconds: float, redis_pid:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_line("bench.session_store", __doc__)
     parser.add_argument("--appends", type=int, default=1000, help="timed appends per block")
     parser.add_argument("--rounds", type=int, default=5, help="alternating blocks per store")
     parser.add_argument("--clients", type=int, nargs="+", default=[8, 32], help="for the Redis appends/s")
     parser.add_argument("--seconds", type=float, default=10.0)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "session_store.json", help="default: %(default)s")
     args = parser.parse_args()
 
     memory = Deployment(workers=1, balancer=False, threads=None, extra_env={})
@@ -85,7 +82,7 @@ def main() -> None:
     ports = {"memory": memory.start(), "redis": shared.start()}
     latencies: dict[str, list[float]] = {"memory": [], "redis": []}
     try:
-        for _ in range(args.rounds):
+        for _ in tqdm(range(args.rounds), desc="append rounds", unit="round"):
             for store, port in ports.items():
                 latencies[store] += append_latencies_ms(f"http://127.0.0.1:{port}", args.appends)
     finally:
@@ -99,16 +96,14 @@ def main() -> None:
         print(f"| {store} | {row['appends']} | {row['p50_ms']:.3f} | {row['p99_ms']:.3f} |")
     print(f"\nthe Redis store adds {added:.3f} ms p50 to a session append (target <= 0.3 ms)")
     try:
-        capacity = [asyncio.run(redis_appends_per_s(url, c, args.seconds, redis.pid)) for c in args.clients]
+        capacity = [asyncio.run(redis_appends_per_s(url, c, args.seconds, redis.pid))
+                    for c in tqdm(args.clients, desc="Redis appends/s", unit="client count")]
     finally:
         redis.terminate()
     print("\n| concurrent clients | appends/s of one Redis | Redis cores |\n|---|---|---|")
     for row in capacity:
         print(f"| {row['clients']} | {row['appends_per_s']:.0f} | {row['redis_cores']:.2f} |")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"appends": rows, "added_p50_ms": added, "redis_capacity": capacity},
-                                        indent=1))
+    write_json(args.json, {"appends": rows, "added_p50_ms": added, "redis_capacity": capacity})
 
 
 if __name__ == "__main__":

@@ -1,46 +1,44 @@
 """One client, the latency it feels: the bare model call, HTTP predict (round trip and what the server reports)
 and a binary websocket stream's round trip, against a real mgcn-serve on loopback, in one run.
 
-    python bench/single_stream.py --requests 2000 --json bench/results/single_stream.json
+    python -m bench.single_stream --requests 2000    # writes bench/results/single_stream.json
 
 The server's overhead is its reported latency minus the bare onnxruntime call at batch 1 (the same model,
 session options and thread count as the service). Each answer's Server-Timing header also gives the server's
 own model call, timed in its inference lane, so the overhead is reported a second way: latency minus that
 request's own call, which the idle-core penalty below does not enter. The bare call is timed twice: back to
-back, as the HTTP requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines measured here a
-call after 10 ms idle took about twice as long as a back-to-back one (its code and weights leave the caches
-while the core idles), so the stream's round trip is judged against the paced call.
+back, as the HTTP requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines
+measured here a call after 10 ms idle took about twice as long as a back-to-back one (its code and weights
+leave the caches while the core idles), so the stream's round trip is judged against the paced call.
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import statistics
 import struct
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import websockets
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from bench.load import Deployment, add_server_env_flag, server_env  # noqa: E402
-from service.registry import ModelRegistry  # noqa: E402
-from service.settings import Settings  # noqa: E402
+from bench.load import Deployment, add_server_env_flag, server_env
+from bench.records import RESULTS, command_line, write_json
+from service.runtime.registry import ModelRegistry
+from service.settings import Settings
 
 POSE, PREDICTION = struct.Struct("<q"), struct.Struct("<qf")
 PACE_PER_S = 100  # poses a second on the stream: the service allows 200 (MGCN_WS_MAX_MESSAGES_PER_S)
 
 
-def median_ms(call, repeats: int, pause_s: float = 0.0) -> float:
+def median_ms(call, repeats: int, what: str, pause_s: float = 0.0) -> float:
     """p50 of `call`, with `pause_s` of sleep before each timed call."""
     times = []
-    for _ in range(repeats):
+    for _ in tqdm(range(repeats), desc=what, leave=False):
         if pause_s:
             time.sleep(pause_s)
         started = time.perf_counter()
@@ -54,9 +52,9 @@ def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[flo
     at coverage 0.9), p50 ms."""
     model = ModelRegistry.load(Settings()).models[model_name]
     radii = model.card.calibration
-    return (median_ms(lambda: model.predict(window[None]), repeats),
-            median_ms(lambda: model.predict(window[None]), repeats, 1 / PACE_PER_S),
-            median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats))
+    return (median_ms(lambda: model.predict(window[None]), repeats, "bare call"),
+            median_ms(lambda: model.predict(window[None]), repeats, "paced bare call", 1 / PACE_PER_S),
+            median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats, "radii"))
 
 
 def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float, float]:
@@ -65,7 +63,7 @@ def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tup
     body = {"poses": window.reshape(10, -1, 3).tolist(), "model": model_name, "horizon": 10}
     round_trips, reported, model_calls, beside_call = [], [], [], []
     with httpx.Client(base_url=base, timeout=10) as client:
-        for _ in range(repeats):
+        for _ in tqdm(range(repeats), desc="HTTP predict", leave=False):
             started = time.perf_counter()
             response = client.post("/v1/predict", json=body)
             round_trips.append((time.perf_counter() - started) * 1000)
@@ -85,7 +83,7 @@ async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int
         for seq in range(9):
             await ws.send(POSE.pack(seq) + poses[seq].tobytes())
         times = []
-        for seq in range(9, 9 + repeats):
+        for seq in tqdm(range(9, 9 + repeats), desc="websocket stream", leave=False):
             await asyncio.sleep(1 / PACE_PER_S)  # under the server's per-connection message rate
             started = time.perf_counter()
             await ws.send(POSE.pack(seq) + poses[seq % 10].tobytes())
@@ -96,10 +94,10 @@ async def stream_ms(port: int, model_name: str, window: np.ndarray, repeats: int
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_line("bench.single_stream", __doc__)
     parser.add_argument("--model", default="h36m-small-t10")
     parser.add_argument("--requests", type=int, default=1000)
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "single_stream.json", help="default: %(default)s")
     add_server_env_flag(parser)
     args = parser.parse_args()
     window = np.random.default_rng(0).normal(scale=300, size=(10, 66)).astype(np.float32)
@@ -128,9 +126,7 @@ def main() -> None:
           f"| websocket stream (binary), round trip | "
           f"{stream:.3f} (over the paced call {stream - paced:.3f}) |\n"
           f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

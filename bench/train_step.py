@@ -1,6 +1,6 @@
 """Training throughput: windows/s of one full optimisation step per preset, over the settings that matter.
 
-    python bench/train_step.py --json bench/results/train_step.json
+    python -m bench.train_step --presets small --rounds 5    # writes bench/results/train_step.json
 
 Times the same step `mgcn-train` runs (model.training.make_train_step): forward, MPJPE loss,
 backward, clip, Adam. Every setting gets warm-up steps (compilation included), then timed blocks;
@@ -12,15 +12,12 @@ steps on its share of each batch; their windows/s count the whole batch.
 
 from __future__ import annotations
 
-import argparse
+import importlib.util
 import itertools
-import json
 import multiprocessing
 import platform
-import importlib.util
 import statistics
 import subprocess
-import sys
 import tempfile
 import time
 from dataclasses import asdict, dataclass
@@ -28,12 +25,14 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 
 import torch
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.records import RESULTS, ROOT, command_line, write_json
+from model import build_model
+from model.parallel import Replica, start_followers
+from model.training import Recipe, bf16_unit, make_optimizer, make_train_step
 
-from model import build_model  # noqa: E402
-from model.parallel import Replica, start_followers  # noqa: E402
-from model.training import Recipe, bf16_unit, make_optimizer, make_train_step  # noqa: E402
+ONE_PROCESS = Replica()  # no data parallelism
 
 
 @dataclass(frozen=True)
@@ -67,8 +66,7 @@ def parallel_settings(preset: str, default_batch: int, threads: list[int], proce
 
 def network_at(ref: str, preset: str, horizon: int) -> torch.nn.Module:
     """The network as model/mgcn.py defined it at git revision `ref`, to time an earlier pipeline in the same run."""
-    root = Path(__file__).resolve().parents[1]
-    source = subprocess.run(["git", "-C", str(root), "show", f"{ref}:model/mgcn.py"], check=True,
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{ref}:model/mgcn.py"], check=True,
                             capture_output=True, text=True).stdout
     path = Path(tempfile.mkdtemp()) / f"mgcn_{ref}.py"
     path.write_text(source)
@@ -97,7 +95,7 @@ class Runner:
     plain MPJPE, the default (per-parameter) Adam and clip.
     """
 
-    def __init__(self, setting: Setting, horizon: int, ref: str | None = None, replica: Replica = Replica(),
+    def __init__(self, setting: Setting, horizon: int, ref: str | None = None, replica: Replica = ONE_PROCESS,
                  follower: _Relay | None = None) -> None:
         torch.manual_seed(0)
         self.setting, self.ref, self.follower = setting, ref, follower
@@ -136,7 +134,7 @@ def _follow(settings: list[Setting], horizon: int, commands: Connection, replica
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = command_line("bench.train_step", __doc__)
     parser.add_argument("--presets", nargs="+", default=["small", "paper"])
     parser.add_argument("--horizon", type=int, default=10)
     parser.add_argument("--batches", nargs="+", type=int, default=[64, 128, 256, 512])
@@ -148,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--block-seconds", type=float, default=2.0, help="about how long one timed block runs")
     parser.add_argument("--baseline-ref", default=None,
                         help="also time the network and step of this git revision (fp32, eager, all threads)")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "train_step.json", help="default: %(default)s")
     args = parser.parse_args(argv)
 
     rows = []
@@ -168,11 +166,12 @@ def main(argv: list[str] | None = None) -> None:
             runners.append(Runner(Setting(preset, "fp32", False, max(args.threads), args.default_batch),
                                   args.horizon, args.baseline_ref))
         steps = {}
-        for runner in runners:  # warm-up (compiles), then size a block to about --block-seconds
+        # warm-up (compiles), then size a block to about --block-seconds
+        for runner in tqdm(runners, desc=f"{preset} warm-up", unit="setting"):
             runner.run(3)
             steps[runner] = max(1, round(args.block_seconds / runner.run(1)))
         times: dict[Runner, list[float]] = {r: [] for r in runners}
-        for _ in range(args.rounds):
+        for _ in tqdm(range(args.rounds), desc=f"{preset} rounds", unit="round"):
             for runner in runners:
                 times[runner].append(runner.run(steps[runner]))
         reference = runners[-1] if args.baseline_ref else next(r for r in runners if r.setting == Setting(
@@ -198,12 +197,9 @@ def main(argv: list[str] | None = None) -> None:
           f"| vs {reference} |\n|---|---|---|---|---|---|---|---|---|")
     for row in rows:
         print(f"| {row['preset']} | {row['network']} | {row['precision']} | {'on' if row['compile'] else 'off'} "
-              f"| {row['processes']} x {row['threads']} | {row['batch']} | {row['windows_per_s']:.0f} | {row['step_ms']:.1f} | "
-              f"{row['vs_reference']:.2f}x |")
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"bf16_unit": bf16_unit(), "torch": torch.__version__, "rows": rows},
-                                        indent=1) + "\n")
+              f"| {row['processes']} x {row['threads']} | {row['batch']} | {row['windows_per_s']:.0f} | "
+              f"{row['step_ms']:.1f} | {row['vs_reference']:.2f}x |")
+    write_json(args.json, {"bf16_unit": bf16_unit(), "torch": torch.__version__, "rows": rows})
 
 
 if __name__ == "__main__":

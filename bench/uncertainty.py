@@ -1,30 +1,38 @@
 """Which scale makes conformal radii sharp and still calibrated: calibrate on S11 sub-action 1, test on
 sub-action 2 and the reverse, for each scale tried; then calibrate on S11 and test on a training subject.
 
-    python bench/uncertainty.py service/models/h36m-small-t10.onnx --json bench/results/uncertainty_t10.json
+    python -m bench.uncertainty service/models/h36m-small-t10.onnx
+    python -m bench.uncertainty service/models/h36m-small-t25.onnx
 
 Coverage is the fraction of (window, joint) pairs whose true position lies within the radius, per horizon;
-width is the mean radius (mm). Windows start every --stride frames of every S11 recording.
+width is the mean radius (mm). Windows start every --stride frames of every S11 recording. Results go to
+bench/results/uncertainty.json, keyed by model: a run replaces its model's entry and keeps the others.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from model.calibration import (  # noqa: E402
-    COVERAGES, adaptive_quantiles, calibrate, coverage_and_width, errors_and_observed, fit_strengths, make_scale,
-    speed_scale, windows_of, world_errors_and_scales,
+from bench.records import RESULTS, command_line, update_key
+from model.calibration import (
+    COVERAGES,
+    adaptive_quantiles,
+    calibrate,
+    coverage_and_width,
+    errors_and_observed,
+    fit_strengths,
+    make_scale,
+    speed_scale,
+    windows_of,
+    world_errors_and_scales,
 )
-from model.data import get_dataset, load_sequences  # noqa: E402
-from model.evaluate import load_predictor  # noqa: E402
-from model.metrics import horizon_frames  # noqa: E402
+from model.data import get_dataset, load_sequences
+from model.evaluate import load_predictor
+from model.metrics import horizon_frames
 
 SCALES = ([("fixed", 0.0)] + [(kind, floor) for kind in ("speed2", "speed5", "speed9") for floor in (1.0, 3.0, 6.0)]
           + [("speed5", 12.0), ("sqrt5", 1.0), ("sqrt5", 4.0), ("body5", 1.0), ("body5", 3.0)])
@@ -40,7 +48,7 @@ def study(model: Path, stride: int, other_subject: str) -> dict:
     other = np.concatenate(list(windows_of(load_sequences(spec, [other_subject]), horizon, stride, used).values()))
     other_errors, other_observed = errors_and_observed(predict, other, horizon)
     rows = [fitted_row(halves, other_errors, other_observed)]
-    for kind, floor in SCALES:
+    for kind, floor in tqdm(SCALES, desc="scales", unit="scale"):
         scale = make_scale(kind, floor)
         coverage, width = [], []
         for calibrate_on, test_on in ((1, 2), (2, 1)):
@@ -108,9 +116,9 @@ def world_row(world: dict) -> dict:
 
 def markdown(result: dict) -> str:
     frames = result["frames"]
-    lines = [f"**{result['model']}**: calibrated on S11 sub-action 1, tested on 2, and the reverse (windows "
-             f"{result['windows']}); then calibrated on S11, tested on {result['other_subject']}. Per horizon: "
-             f"coverage 1->2 / 2->1, mean radius mm\n"]
+    lines = [(f"**{result['model']}**: calibrated on S11 sub-action 1, tested on 2, and the reverse (windows "
+              f"{result['windows']}); then calibrated on S11, tested on {result['other_subject']}. Per horizon: "
+              f"coverage 1->2 / 2->1, mean radius mm\n")]
     for level in REPORTED:
         index = result["coverages"].index(level)
         lines += [f"\nnominal {level}:\n", "| scale | floor mm/frame | " +
@@ -129,17 +137,16 @@ def markdown(result: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = command_line("bench.uncertainty", __doc__)
     parser.add_argument("model", type=Path, help="an exported .onnx (or a checkpoint)")
     parser.add_argument("--stride", type=int, default=5)
     parser.add_argument("--other-subject", default="S1", help="a training subject, for the cross-subject check")
-    parser.add_argument("--json", type=Path)
+    parser.add_argument("--json", type=Path, default=RESULTS / "uncertainty.json",
+                        help="the results document, keyed by model (default: %(default)s)")
     args = parser.parse_args()
     result = study(args.model, args.stride, args.other_subject)
     print(markdown(result))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1))
+    update_key(args.json, result["model"], result)
 
 
 if __name__ == "__main__":

@@ -5,12 +5,10 @@ import onnxruntime
 import pytest
 import torch
 
-from model.export import attach_card, export_onnx, make_card, parity_error
+from model.export import export_onnx, parity_error
 from model.mirror import Mirror, MirrorAveraged
 from model.skeleton import get_skeleton
 from tests.conftest import fresh_network
-
-STATE = {"dataset": "h36m", "epoch": 0, "seconds": 0.0, "preset": "small"}
 
 
 def poses(batch: int = 5, seed: int = 0) -> torch.Tensor:
@@ -58,23 +56,3 @@ def test_the_cmu_skeleton_mirrors_to_itself_twice():
     torch.testing.assert_close(mirror(mirror(x)), x)
     assert not torch.allclose(mirror(x), x)
 
-
-def test_the_benchmark_variants_score_what_the_exported_graphs_compute(tmp_path):
-    from bench.test_time import variant
-    from model.evaluate import load_predictor
-
-    network = fresh_network(10)
-    plain, mirrored = tmp_path / "plain.onnx", tmp_path / "mirrored.onnx"
-    export_onnx(network, plain)
-    export_onnx(MirrorAveraged(network), mirrored)
-    for path in (plain, mirrored):
-        attach_card(path, make_card(path.stem, network, STATE, None, 0.0))
-    observed = poses(4).numpy()
-    mirror = Mirror(get_skeleton("h36m"))
-    graph, _ = load_predictor(mirrored)
-    bench_mirrored, horizon = variant(f"{plain}:mirror", mirror)
-    assert horizon == 10
-    np.testing.assert_allclose(bench_mirrored(observed), graph(observed), atol=0.01)
-    single, _ = load_predictor(plain)
-    ensemble, _ = variant(f"{plain}+{plain}", mirror)
-    np.testing.assert_allclose(ensemble(observed), single(observed), atol=1e-4)

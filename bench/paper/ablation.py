@@ -1,9 +1,9 @@
 """The paper's Table V: the four variants trained with the same preset, budget and seed, as angle models
 scored by MPJPE through forward kinematics (S11, 15-action average, 32-joint, mm), beside the paper's rows.
 
-    python bench/ablation.py run --minutes 60      # trains the four variants one after another, then prints
-    python bench/ablation.py run --epochs 4 --minutes 30 --parallel 2   # two at a time, one core each
-    python bench/ablation.py table                 # the table of what was recorded
+    python -m bench.paper.ablation run --minutes 60      # trains the four variants one after another, then prints
+    python -m bench.paper.ablation run --epochs 4 --minutes 30 --parallel 2  # two at a time, one core each
+    python -m bench.paper.ablation table                 # the table of what was recorded
 
 Each variant: `small`, T=10, angles (`--representation expmap`), one thread, the same seed (`--seed`, 0 unless
 given) and budget: a cosine schedule over `--epochs` (so a budget that ends the schedule compares annealed
@@ -14,24 +14,21 @@ variants within each budget by their mean over the seeds recorded, since a seed 
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
-import sys
 from concurrent.futures import ProcessPoolExecutor
 from itertools import groupby
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.records import RESULTS, append_row, command_line, read_rows
+from model.data import get_dataset, load_split
+from model.evaluate import load_predictor
+from model.evaluation import evaluate
+from model.train import main as mgcn_train
 
-from bench.records import append_row, read_rows  # noqa: E402
-from model.data import get_dataset, load_split  # noqa: E402
-from model.evaluate import load_predictor  # noqa: E402
-from model.evaluation import evaluate  # noqa: E402
-from model.train import main as mgcn_train  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results" / "ablation.jsonl"
+ROWS = RESULTS / "ablation.jsonl"
 VARIANTS = {"w/o STM": ["stm=mean"], "w/o CS-B": ["cross_scale=false"],
             "w/o coarse-to-fine decoder": ["decoder=parallel"], "with all": []}
 PAPER = {"w/o STM": (13.1, 26.8, 52.9, 63.5), "w/o CS-B": (12.6, 25.8, 51.9, 63.1),
@@ -56,17 +53,17 @@ def train_and_score(name: str, overrides: list[str], minutes: float, epochs: int
     flags = [f for o in overrides for f in ("--override", o)]
     mgcn_train(PROTOCOL + ["--seed", str(seed), "--epochs", str(epochs), "--max-minutes", str(minutes),
                            "--out", str(out)] + flags)
-    predict, about = load_predictor(out / "best.pt")
+    predict, _ = load_predictor(out / "best.pt")
     spec = get_dataset("h36m")
     results = evaluate(predict, spec, load_split(spec, "val", representation="expmap"), 10, ("srnn8", "256"),
                        representation="expmap")
     row = {"variant": name, "overrides": overrides, "minutes": minutes, "epochs": epochs, "seed": seed,
            **{p: {k: results[p]["average"]["model"][k] for k in ("fk", "mae")} for p in ("srnn8", "256")}}
-    return append_row(RESULTS, row)
+    return append_row(ROWS, row)
 
 
 def table() -> str:
-    rows = sorted(read_rows(RESULTS), key=lambda row: (*_budget(row), _seed(row)))
+    rows = sorted(read_rows(ROWS), key=lambda row: (*_budget(row), _seed(row)))
     lines = ["| variant | budget | seed | ours srnn8 80 / 160 / 320 / 400 | ours 256 | paper (S5) |",
              "|---|---|---|---|---|---|"]
     for row in rows:
@@ -87,7 +84,7 @@ def table() -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = command_line("bench.paper.ablation", __doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="train and score the four variants")
     run.add_argument("--minutes", type=float, default=60.0, help="wall-clock budget of each variant")
@@ -96,14 +93,14 @@ def main(argv: list[str] | None = None) -> None:
     run.add_argument("--runs", type=Path, default=Path("runs/ablation"))
     run.add_argument("--parallel", type=int, default=1, choices=range(1, 5), metavar="N",
                      help="variants trained at once, one thread each (at most the cores)")
-    commands.add_parser("table")
+    commands.add_parser("table", help="print the table of what was recorded")
     args = parser.parse_args(argv)
     if args.command == "run":
         # spawned, not forked: each variant starts torch afresh in its own process
         with ProcessPoolExecutor(args.parallel, mp_context=multiprocessing.get_context("spawn")) as pool:
             runs = [pool.submit(train_and_score, name, overrides, args.minutes, args.epochs, args.seed, args.runs)
                     for name, overrides in VARIANTS.items()]
-            for run_done in runs:
+            for run_done in tqdm(runs, desc="variants", unit="variant"):
                 run_done.result()  # a failed variant fails the command
     print(table())
 

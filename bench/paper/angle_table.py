@@ -1,7 +1,7 @@
 """The MGCN paper's Table I (joint angles, Euler MAE) reproduced on S11, and the angle model's MPJPE through
 forward kinematics beside a position model's (Table II's "ours" row).
 
-    python bench/angle_table.py service/models/h36m-small-expmap-t10.onnx service/models/h36m-small-t10.onnx
+    python -m bench.paper.angle_table service/models/h36m-small-expmap-t10.onnx service/models/h36m-small-t10.onnx
 
 The paper's 4 main actions and the 15-action average, at 80 / 160 / 320 / 400 ms, zero velocity in brackets,
 under `srnn8` and `256`; the paper's average (measured on S5; S5 is not in the shared data) beside it. A row
@@ -11,15 +11,14 @@ average (on `srnn8`'s 8 windows an action, one crossing adds about 2 pi / 120 = 
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tqdm import tqdm
 
-from model.data import get_dataset, load_sequences  # noqa: E402
-from model.evaluate import load_predictor  # noqa: E402
-from model.evaluation import evaluate  # noqa: E402
+from bench.records import command_line
+from model.data import get_dataset, load_sequences
+from model.evaluate import load_predictor
+from model.evaluation import evaluate
 
 MS = (80, 160, 320, 400)
 MAIN_ACTIONS = ("walking", "eating", "smoking", "discussion")
@@ -53,34 +52,37 @@ def table_i(results: dict, name: str) -> str:
         table = results[protocol]
         lines += [f"| {action} | {cells(table[action], 'mae', 3)} |" for action in MAIN_ACTIONS]
         lines.append(f"| **average, 15 actions** | {cells(table['average'], 'mae', 3)} |")
-        lines.append(f"| average, each angle difference wrapped to [-pi, pi) | {cells(table['average'], 'mae_wrapped', 3)} |")
+        lines.append(f"| average, each angle difference wrapped to [-pi, pi) | "
+                     f"{cells(table['average'], 'mae_wrapped', 3)} |")
         lines += ["| MGCN paper (S5), average | " + " | ".join(f"{v:.2f}" for v in PAPER_AVERAGE_MAE) + " |", ""]
     return "\n".join(lines)
 
 
 def fk_beside_positions(angle_results: dict, angle_name: str, position_results: dict, position_name: str) -> str:
-    lines = ["**32-joint MPJPE (mm), 15-action average: the angle model through forward kinematics beside a "
-             "position model, zero velocity in brackets**", "",
+    lines = [("**32-joint MPJPE (mm), 15-action average: the angle model through forward kinematics beside a "
+              "position model, zero velocity in brackets**"), "",
              "| model | protocol | 80 ms | 160 ms | 320 ms | 400 ms |", "|---|---|---|---|---|---|"]
     for protocol in PROTOCOLS:
-        lines.append(f"| {angle_name} (angles, FK) | {protocol} | {cells(angle_results[protocol]['average'], 'fk', 1)} |")
+        lines.append(f"| {angle_name} (angles, FK) | {protocol} | "
+                     f"{cells(angle_results[protocol]['average'], 'fk', 1)} |")
         lines.append(f"| {position_name} (positions) | {protocol} | "
                      f"{cells(position_results[protocol]['average'], 'full', 1)} |")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = command_line("bench.paper.angle_table", __doc__)
     parser.add_argument("angle_model", type=Path, help="a 10-frame expmap model (.onnx or .pt)")
     parser.add_argument("position_model", type=Path, nargs="?", help="a position model to set the FK MPJPE beside")
     parser.add_argument("--folder", default="S11")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
-    angles = scores(args.angle_model, "expmap", args.folder, args.data_root)
+    models = [(args.angle_model, "expmap")] + ([(args.position_model, "positions")] if args.position_model else [])
+    angles, *positions = [scores(path, representation, args.folder, args.data_root)
+                          for path, representation in tqdm(models, desc="models", unit="model")]
     print(table_i(angles, args.angle_model.stem))
-    if args.position_model:
-        positions = scores(args.position_model, "positions", args.folder, args.data_root)
-        print(fk_beside_positions(angles, args.angle_model.stem, positions, args.position_model.stem))
+    if positions:
+        print(fk_beside_positions(angles, args.angle_model.stem, positions[0], args.position_model.stem))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The README's Human3.6M headline table: each model and the peer on S11, srnn8 and 256, 32-joint MPJPE in mm
 with zero velocity in brackets, scored on the same future frames in one run.
 
-    python bench/accuracy_table.py service/models/h36m-small-t10.onnx service/models/h36m-small-t25.onnx
+    python -m bench.paper.accuracy_table service/models/h36m-small-t10.onnx service/models/h36m-small-t25.onnx
 
 Models may be exported .onnx files or checkpoints (.pt); the peer is ../shared/peers/simlpe's 25-frame graph,
 scored twice: as published, on its 50 observed frames, and shown only the 10 our models see (the 40 before them
@@ -10,19 +10,18 @@ held still, `mgcn-eval --peer-history 10`), which tells how much of its lead is 
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tqdm import tqdm
 
-from model.data import default_data_root, get_dataset, load_sequences  # noqa: E402
-from model.evaluate import load_peer, load_predictor  # noqa: E402
-from model.evaluation import evaluate  # noqa: E402
-from model.metrics import HORIZONS_MS  # noqa: E402
-from model.windows import INPUT_FRAMES  # noqa: E402
+from bench.records import PEERS, command_line
+from model.data import default_data_root, get_dataset, load_sequences
+from model.evaluate import load_peer, load_predictor
+from model.evaluation import evaluate
+from model.metrics import HORIZONS_MS
+from model.windows import INPUT_FRAMES
 
-PEER = Path(__file__).resolve().parents[2] / "shared" / "peers" / "simlpe" / "simlpe_rollout25.onnx"
+PEER = PEERS / "simlpe_rollout25.onnx"
 
 
 def rows(paths: list[Path], peer: Path | None, protocols: tuple[str, ...]) -> list[tuple[str, str, dict]]:
@@ -36,7 +35,7 @@ def rows(paths: list[Path], peer: Path | None, protocols: tuple[str, ...]) -> li
             label = (f"{about['observed_frames']} input frames" if history is None else
                      f"shown only the last {history} of its {about['observed_frames']} input frames")
             candidates.append(((predict, {**about, "model": f"siMLPe (peer, {label})"}), about["observed_frames"]))
-    for (predict, about), observed in candidates:
+    for (predict, about), observed in tqdm(candidates, desc="models", unit="model"):
         results = evaluate(predict, spec, sequences, about["horizon"], protocols, observed)
         for protocol in protocols:
             scored.append((about["model"], protocol, results[protocol]["average"]))
@@ -54,7 +53,7 @@ def markdown(scored: list[tuple[str, str, dict]]) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = command_line("bench.paper.accuracy_table", __doc__)
     parser.add_argument("models", type=Path, nargs="+")
     parser.add_argument("--peer", type=Path, default=PEER, help="the peer's ONNX graph (skipped if absent)")
     parser.add_argument("--protocols", nargs="+", default=["srnn8", "256"])

@@ -1,6 +1,6 @@
 """The MGCN paper's Table IV (CMU, 3D) reproduced per action, beside its "ours 3D" and LTD 3D rows.
 
-    python bench/cmu_table.py service/models/cmu-small-t10.onnx service/models/cmu-small-t25.onnx
+    python -m bench.paper.cmu_table service/models/cmu-small-t10.onnx service/models/cmu-small-t25.onnx
 
 The official CMU windows (`cmu` protocol, model/windows.py) on the CMU test files, 38-joint MPJPE in mm, as
 the papers average it. The 80-400 ms columns come from the first model (a 10-frame one, as in the papers),
@@ -10,17 +10,15 @@ say so, and the averages cover the actions that have one.
 
 from __future__ import annotations
 
-import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from model.data import get_dataset, load_split  # noqa: E402
-from model.evaluate import first_frames, load_predictor  # noqa: E402
-from model.evaluation import evaluate  # noqa: E402
+from bench.records import command_line
+from model.data import get_dataset, load_split
+from model.evaluate import first_frames, load_predictor
+from model.evaluation import evaluate
 
 SHORT_MS, LONG_MS = (80, 160, 320, 400), 1000
 # Table IV of Zhou et al., 3D rows, mm at 80 / 160 / 320 / 400 / 1000 ms
@@ -45,7 +43,7 @@ def ours(short_model: Path, long_model: Path, data_root: Path | None = None) -> 
     spec = get_dataset("cmu")
     sequences = load_split(spec, "test", data_root)
     columns: dict[str, list[float]] = {}
-    for path, wanted in ((short_model, SHORT_MS), (long_model, (LONG_MS,))):
+    for path, wanted in tqdm(((short_model, SHORT_MS), (long_model, (LONG_MS,))), desc="models", unit="model"):
         predict, about = load_predictor(path)
         horizon = 10 if wanted == SHORT_MS else 25
         if about["horizon"] < horizon:
@@ -78,7 +76,7 @@ def markdown(measured: dict[str, tuple[float, ...]], label: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = command_line("bench.paper.cmu_table", __doc__)
     parser.add_argument("short_model", type=Path, help="scores 80-400 ms (a 10- or 25-frame .onnx or .pt)")
     parser.add_argument("long_model", type=Path, help="scores 1000 ms (a 25-frame .onnx or .pt)")
     parser.add_argument("--data-root", type=Path, default=None)
