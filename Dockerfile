@@ -34,5 +34,5 @@ EXPOSE 8000
 STOPSIGNAL SIGTERM
 # the probe reads MGCN_PORT through the service's settings, so it follows a changed port
 HEALTHCHECK --interval=10s --timeout=3s --start-period=30s --retries=3 \
-  CMD ["/opt/mgcn/bin/python", "-m", "service.healthcheck"]
+  CMD ["/opt/mgcn/bin/python", "-m", "service.process.healthcheck"]
 ENTRYPOINT ["/opt/mgcn/bin/mgcn-serve"]

@@ -64,7 +64,7 @@ class TrainingWindows:
 
     @classmethod
     def build(cls, sequences: list[Sequence], measure: Scorer, length: int, stride: int, device: torch.device,
-              speed: float = 0.0) -> "TrainingWindows":
+              speed: float = 0.0) -> TrainingWindows:
         """Windows every `stride` rows; with a speed range, of every recording's 50 fps frames, each window
         starting early enough to be read at the fastest rate."""
         if not 0 <= speed <= MAX_SPEED:

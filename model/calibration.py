@@ -9,13 +9,13 @@ when windows are exchangeable.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from model.windows import INPUT_FRAMES
-from service.uncertainty import joint_speed, model_frame_scale, world_frame_scale
+from service.core.uncertainty import joint_speed, model_frame_scale, world_frame_scale
 
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
 SPEED_STEPS = 5  # the scale: a joint's mean speed over its last 5 observed steps ...
@@ -23,7 +23,7 @@ FLOOR_MM = 4.0  # ... plus 4 mm a frame ...
 STRENGTHS = (0.0, 0.25, 0.5, 0.75, 1.0)  # ... to a power chosen per future frame (0: fixed radii)
 FIT_COVERAGE = 0.9  # the level whose mean radius picks each frame's strength
 CALIBRATION_STRIDE = 5  # a window every 5 frames of every validation recording
-FULL_LAYOUT = {"h36m": "h36m32", "cmu": "cmu38"}  # the full-tree layout of each skeleton (service.frames)
+FULL_LAYOUT = {"h36m": "h36m32", "cmu": "cmu38"}  # the full-tree layout of each skeleton (service.core.frames)
 Scale = Callable[[np.ndarray], np.ndarray]  # observed (windows, frames, joints, 3) mm -> (windows, joints) mm
 
 
@@ -153,10 +153,10 @@ def calibrate_predictor(predict: Callable[[np.ndarray], np.ndarray], spec, seque
 def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list,
                             horizon: int, stride: int = CALIBRATION_STRIDE) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """{sub-action: (errors (windows, horizon, full tree), scales (windows, full tree))} of the service's own
-    world transform (service.frames) around the model, against the recorded world positions, root extrapolation
+    world transform (service.core.frames) around the model, against the recorded world positions, root extrapolation
     included."""
-    from service.frames import PoseFormat, from_model_frame, to_model_frame
-    from service.registry import ModelCard
+    from service.core.card import ModelCard
+    from service.core.frames import PoseFormat, from_model_frame, to_model_frame
 
     service_card = ModelCard.from_dict(card, Path("calibration"))
     fmt = PoseFormat(layout=FULL_LAYOUT[card["skeleton"]["name"]], frame="world")

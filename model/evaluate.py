@@ -14,7 +14,7 @@ from model.data import default_data_root, get_dataset, load_sequences, load_spli
 from model.evaluation import Predictor, evaluate, zero_velocity
 from model.skeleton import Skeleton
 from model.windows import INPUT_FRAMES, PROTOCOLS
-from service.registry import session_options
+from service.core.onnx_options import session_options
 
 
 def metric_labels(skeleton: Skeleton) -> dict[str, str]:
@@ -127,8 +127,8 @@ def markdown(results: dict, title: str, skeleton: Skeleton) -> str:
                     lines.append(f"| {action} | " + " | ".join("no file here" for _ in columns) + " |")
                     continue
                 digits = 3 if joint_set.startswith("mae") else 1
-                cells = [f"{entry['model'][joint_set][ms]:.{digits}f} ({entry['zero_velocity'][joint_set][ms]:.{digits}f})"
-                         for ms in columns]
+                model, still = entry["model"][joint_set], entry["zero_velocity"][joint_set]
+                cells = [f"{model[ms]:.{digits}f} ({still[ms]:.{digits}f})" for ms in columns]
                 name = f"**{action}**" if action == "average" else action
                 lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -152,7 +152,7 @@ def figure(predict: Predictor, spec, sequences, horizon: int, path: Path, count:
     for ax, action in zip(axes[:, 0], actions):
         window = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon)[0][:, used]
         predicted = predict(window[None, :INPUT_FRAMES].reshape(1, INPUT_FRAMES, -1))[0].reshape(horizon, -1, 3)
-        shown = list(range(0, INPUT_FRAMES, 3)) + list(range(INPUT_FRAMES, INPUT_FRAMES + horizon, max(1, horizon // 5)))
+        shown = [*range(0, INPUT_FRAMES, 3), *range(INPUT_FRAMES, INPUT_FRAMES + horizon, max(1, horizon // 5))]
         for k, frame in enumerate(shown):
             shift = k * 700.0
             poses = [(window[frame], "0.5")] if frame < INPUT_FRAMES else [

@@ -3,8 +3,8 @@ ONNX session)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -84,7 +84,8 @@ def evaluate(predict: Predictor, spec: DatasetSpec, sequences: list[Sequence], h
                 continue
             observed = measure.observe(windows, observed_frames)
             entry: dict = {"windows": len(windows)}
-            candidates = {"model": lambda: predict(observed), "zero_velocity": lambda: zero_velocity(observed, horizon)}
+            candidates = {"model": lambda observed=observed: predict(observed),
+                          "zero_velocity": lambda observed=observed: zero_velocity(observed, horizon)}
             for name, run in candidates.items():
                 predicted = np.asarray(run(), dtype=np.float64).reshape(len(windows), horizon, -1)
                 per_frame = measure.score(predicted, windows, observed_frames)

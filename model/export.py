@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import hashlib
 import json
 import platform
 from pathlib import Path
@@ -14,19 +15,19 @@ import onnxruntime
 import torch
 from torch import nn
 
+from model.calibration import calibrate_predictor, calibrate_world
+from model.checkpoint import load_checkpoint, torch_predictor
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.data.sequences import Representation
+from model.ensemble import EnsembleAveraged
 from model.evaluation import evaluate, scorer
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
-from model.calibration import calibrate_predictor, calibrate_world
-from model.checkpoint import load_checkpoint, torch_predictor
-from model.ensemble import EnsembleAveraged
 from model.mgcn import MGCN, GraphConvLayer, node_layout
 from model.mirror import MirrorAveraged
 from model.skeleton import get_angle_nodes, get_skeleton
 from model.windows import INPUT_FRAMES
-from service.registry import REPRESENTATION_UNITS as UNITS
+from service.core.card import REPRESENTATION_UNITS as UNITS
 
 OPSET = 17
 # onnxruntime against PyTorch, most over real windows: float32 rounding through ~100 layers (batch norms folded)
@@ -79,7 +80,8 @@ def export_onnx(network: Network, path: Path) -> None:
     """The inference graph (batch norms folded, dropout gone) with a dynamic batch axis; `network` is untouched."""
     network = fold_batch_norms(network)
     config = network.config
-    example = torch.zeros(2, config.input_frames, node_layout(get_skeleton(config.skeleton), config.representation).nodes)
+    nodes = node_layout(get_skeleton(config.skeleton), config.representation).nodes
+    example = torch.zeros(2, config.input_frames, nodes)
     torch.onnx.export(
         network, (example,), str(path), input_names=["poses"], output_names=["future"],
         dynamic_axes={"poses": {0: "batch"}, "future": {0: "batch"}}, opset_version=OPSET,
@@ -157,6 +159,19 @@ def training_record(state: dict) -> dict:
     return record
 
 
+LOG_TAIL_LINES = 3
+
+
+def weights_record(checkpoint: Path) -> dict:
+    """Which weights a card's network is: the file, its sha256 and precision, and the last lines of the run's log."""
+    log = checkpoint.with_name("log.jsonl")
+    weights = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"].values()
+    precision = "float16" if any(w.dtype == torch.float16 for w in weights) else "float32"
+    tail = [json.loads(line) for line in log.read_text().splitlines()[-LOG_TAIL_LINES:]] if log.is_file() else []
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    return {"file": str(checkpoint), "sha256": digest, "precision": precision, "log_tail": tail}
+
+
 def _earlier_record(checkpoint: str) -> dict:
     """The training record of a checkpoint a model came from; only its name where it is no longer at hand."""
     path = Path(checkpoint)
@@ -213,7 +228,8 @@ def validation_summary(network: Network, spec: DatasetSpec, sequences: list[Sequ
 
 def _member(checkpoint: Path, state: dict) -> dict:
     """What a card says of one ensemble member: where it came from, its network and its training."""
-    return {"checkpoint": str(checkpoint), "config": state["config"], **training_record(state)}
+    return {"checkpoint": str(checkpoint), "config": state["config"], **training_record(state),
+            "weights": weights_record(checkpoint)}
 
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
@@ -248,9 +264,10 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
                            f"(> {PARITY_LIMIT[representation]})")
     card = make_card(name, network, state, validation, parity) | {"mirror_average": mirror_average,
                                                                    "passes": forward_passes(network)}
+    card["training"]["weights"] = weights_record(checkpoint)
     if ensemble:
         card["ensemble"] = ensemble
-    if sequences is not None and representation == "positions":  # radii for "uncertainty" requests: split conformal on the validation windows
+    if sequences is not None and representation == "positions":  # radii for "uncertainty": split conformal
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")

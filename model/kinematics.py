@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from model.skeleton import Skeleton
-from service.kinematics import expmap_to_rotmat, forward_kinematics_tree
+from service.core.kinematics import expmap_to_rotmat, forward_kinematics_tree
 
 __all__ = ["expmap_to_rotmat", "forward_kinematics"]
 

@@ -1,8 +1,8 @@
 """Kinematic trees, used joints, twin joints and multiscale component maps, as data.
 
 The numbers are the Human3.6M and CMU mocap skeletons of the motion prediction literature (the exp-map
-files' bone offsets, in mm); joints are named after where they sit. Joint indices refer to the full tree; "used" joints are the ones the
-network sees, in the order the network's nodes are laid out (joint-major, then x, y, z).
+files' bone offsets, in mm); joints are named after where they sit. Joint indices refer to the full tree;
+"used" joints are the ones the network sees, in the order the network's nodes are laid out (joint-major, then x, y, z).
 """
 
 from __future__ import annotations

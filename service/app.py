@@ -11,6 +11,7 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.responses import FileResponse
 from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service import logs
@@ -19,9 +20,10 @@ from service.api.docs import ASSETS, install_docs
 from service.api.errors import ErrorCode, ServiceError, error_response, install_error_handlers
 from service.api.security import ApiKeyMiddleware
 from service.api.stream.connection import CLOSE_GOING_AWAY
-from service.engine import Engine
+from service.core.card import ModelLoadError
 from service.metrics import METRICS
-from service.registry import ModelLoadError, ModelRegistry
+from service.runtime.engine import Engine
+from service.runtime.registry import ModelRegistry
 from service.settings import Settings
 
 log = logging.getLogger("service")
@@ -30,7 +32,9 @@ MOUNTS = ("/web", ASSETS)  # static folders, labelled by prefix in the request m
 
 
 class BodyLimitMiddleware:
-    """413 for HTTP bodies over the limit, by Content-Length or by counting what arrives."""
+    """413 payload_too_large for HTTP bodies over the limit: by Content-Length before anything is read, and by
+    counting the bytes as they arrive in the receive stream, so a chunked body (no Content-Length) is held to the
+    same limit and refused in the same shape before any route sees it."""
 
     def __init__(self, app: ASGIApp, max_bytes: int) -> None:
         self.app, self.max_bytes = app, max_bytes
@@ -38,28 +42,41 @@ class BodyLimitMiddleware:
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             return await self.app(scope, receive, send)
+        message = f"request bodies are limited to {self.max_bytes} bytes"
         length = dict(scope.get("headers", [])).get(b"content-length")
-        too_big = ServiceError(ErrorCode.payload_too_large, f"request bodies are limited to {self.max_bytes} bytes")
         if length is not None and (not length.isdigit() or int(length) > self.max_bytes):
-            return await error_response(too_big)(scope, receive, send)
-        received = 0
+            return await error_response(ServiceError(ErrorCode.payload_too_large, message))(scope, receive, send)
+        received, started = 0, False
 
         async def limited_receive() -> Message:
             nonlocal received
-            message = await receive()
-            received += len(message.get("body", b""))
-            if received > self.max_bytes:
-                raise _BodyTooLarge
-            return message
+            message_in = await receive()
+            if message_in["type"] == "http.request":
+                received += len(message_in.get("body", b""))
+                if received > self.max_bytes:
+                    raise BodyTooLarge(message)
+            return message_in
+
+        async def watched_send(message_out: Message) -> None:
+            nonlocal started
+            started = started or message_out["type"] == "http.response.start"
+            await send(message_out)
 
         try:
-            await self.app(scope, limited_receive, send)
-        except _BodyTooLarge:
-            await error_response(too_big)(scope, receive, send)
+            await self.app(scope, limited_receive, watched_send)
+        except BodyTooLarge:  # raised past the error handlers (a body read outside a route): answered here
+            if started:
+                raise
+            await error_response(ServiceError(ErrorCode.payload_too_large, message))(scope, receive, send)
 
 
-class _BodyTooLarge(Exception):
-    pass
+class BodyTooLarge(HTTPException):
+    """Raised by the receive stream once a body passes the limit. An HTTPException on purpose: FastAPI turns any
+    other exception raised while it reads a body into a 400 "error parsing the body", but lets this one through
+    to the error handlers, which answer it as 413 payload_too_large."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(status_code=413, detail=message)
 
 
 class AccessLogMiddleware:

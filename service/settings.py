@@ -60,7 +60,7 @@ class Settings(BaseSettings):
         return value
 
     @model_validator(mode="after")
-    def _default_lanes(self) -> "Settings":
+    def _default_lanes(self) -> Settings:
         if self.inference_lanes == 0:
             self.inference_lanes = max(1, usable_cores() // (self.workers * self.threads))
         return self

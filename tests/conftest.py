@@ -18,7 +18,7 @@ from fastapi.testclient import TestClient
 
 from model.data import default_data_root
 from service.app import create_app
-from service.registry import ModelRegistry
+from service.runtime.registry import ModelRegistry
 from service.settings import BUNDLED_MODELS, Settings
 
 DATA_ROOT = default_data_root()
@@ -53,7 +53,7 @@ def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, *
     port = port or free_port()
     log = tempfile.NamedTemporaryFile(prefix="mgcn-serve-", suffix=".log", delete=False)
     process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "--port", str(port), "--models", str(models_dir)],
+        [sys.executable, "-m", "service.process.cli", "--port", str(port), "--models", str(models_dir)],
         env={**os.environ, "MGCN_THREADS": "1", **env}, stdout=log, stderr=subprocess.STDOUT, text=True)
     process.log_path = log.name
     base = f"http://127.0.0.1:{port}"

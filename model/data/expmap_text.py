@@ -9,7 +9,6 @@ import numpy as np
 from model.kinematics import forward_kinematics
 from model.skeleton import Skeleton
 
-
 FRAME_STEP = 2  # 50 -> 25 fps: a recording holds two interleaved 25 fps samplings (phases)
 
 

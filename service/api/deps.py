@@ -8,7 +8,7 @@ from fastapi import Depends
 from starlette.requests import HTTPConnection
 
 from service.api.errors import ErrorCode, ServiceError
-from service.engine import Engine
+from service.runtime.engine import Engine
 
 
 async def current_engine(connection: HTTPConnection) -> Engine | None:

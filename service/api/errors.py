@@ -13,7 +13,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.routing import Match
 
-from service import errors as domain
+from service.core import errors as domain
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +69,7 @@ class ServiceError(Exception):
         self.code, self.message, self.details = code, message, details
 
     @classmethod
-    def from_domain(cls, error: domain.DomainError) -> "ServiceError":
+    def from_domain(cls, error: domain.DomainError) -> ServiceError:
         return cls(DOMAIN_CODES[type(error)], error.message, error.details)
 
     def body(self) -> dict:

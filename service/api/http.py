@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from fastapi import APIRouter
 from starlette.responses import Response
@@ -13,21 +14,30 @@ from service.api.errors import ErrorCode, ServiceError
 from service.api.responses import json_response
 from service.api.routing import OrjsonRoute
 from service.api.schemas import (
-    ErrorBody, ModelList, Prediction, PredictionBatch, PredictBatchRequest, PredictRequest, SessionAppended,
-    SessionCreate, SessionCreated, SessionInfo, SessionPoses,
+    ErrorBody,
+    ModelList,
+    PredictBatchRequest,
+    Prediction,
+    PredictionBatch,
+    PredictRequest,
+    SessionAppended,
+    SessionCreate,
+    SessionCreated,
+    SessionInfo,
+    SessionPoses,
 )
-from service.engine import Engine, Forecast
-from service.errors import UnknownSession
-from service.frames import PoseFormat
-from service.registry import LoadedModel
-from service.sessions import SessionView
+from service.core.errors import UnknownSession
+from service.core.frames import PoseFormat
+from service.runtime.engine import Engine, Forecast
+from service.runtime.registry import LoadedModel
+from service.stores.base import SessionView
 
 
 def _format(body) -> PoseFormat:
     return PoseFormat(units=body.units, layout=body.layout, frame=body.frame, output=body.output)
 
 
-_ERRORS = {status: {"model": ErrorBody, "description": text} for status, text in (
+_ERRORS: dict[int | str, dict[str, Any]] = {status: {"model": ErrorBody, "description": text} for status, text in (
     (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
     (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
     (500, "inference failed"), (503, "not ready"))}
@@ -45,7 +55,7 @@ def list_models(engine: EngineDep) -> Response:
             "name": card.name, "skeleton": {"name": card.skeleton, "joint_names": card.joint_names,
                                             "parents": card.parents, "full_tree_parents": card.full_tree_parents},
             "input_frames": card.input_frames,
-            "horizons": sorted({h for h in registry.horizons() if h <= card.horizon} | {card.horizon}),
+            "horizons": registry.horizons_of(model),
             "fps": card.fps, "units": card.units, "representation": card.representation,
             "mirror_average": card.mirror_average, "passes": card.passes,
             "dataset": card.dataset, "preset": card.preset,
@@ -72,8 +82,9 @@ def _prediction_body(model, horizon: int, fmt: PoseFormat, latency_ms: float, **
 def _server_timing(forecasts: list[Forecast], latency_ms: float) -> dict[str, str]:
     """The W3C Server-Timing header: of the latency the body reports, the longest wait for a lane and the
     longest model call among the request's windows, so a client sees what the server itself added."""
-    queue_ms = max(f.timing.queue_s for f in forecasts) * 1000
-    model_ms = max(f.timing.model_s for f in forecasts) * 1000
+    timings = [f.timing for f in forecasts if f.timing is not None]  # the engine times every window
+    queue_ms = max((t.queue_s for t in timings), default=0.0) * 1000
+    model_ms = max((t.model_s for t in timings), default=0.0) * 1000
     return {"Server-Timing": f"queue;dur={queue_ms:.3f}, model;dur={model_ms:.3f}, total;dur={latency_ms:.3f}"}
 
 
@@ -115,7 +126,7 @@ async def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
     fmt = _format(body)
     model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
-    view = await engine.sessions.create(model, horizon, fmt, body.uncertainty)
+    view = await engine.sessions.create(model.card, horizon, fmt, body.uncertainty)
     return json_response({"session_id": view.meta.session_id, "ttl_s": engine.settings.session_ttl_s,
                           "model": model.card.name, "horizon": horizon}, 201)
 
@@ -125,10 +136,11 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
     """Appends poses; once 10 are buffered, answers the prediction from the latest 10."""
     started = time.perf_counter()
     if len(body.poses) > engine.settings.max_frames_per_message:
-        raise ServiceError(ErrorCode.invalid_request, f"at most {engine.settings.max_frames_per_message} poses a message")
+        raise ServiceError(ErrorCode.invalid_request,
+                           f"at most {engine.settings.max_frames_per_message} poses a message")
     meta = await engine.sessions.meta(session_id)
     model, fmt = engine.registry.resolve(meta.model, meta.horizon), meta.pose_format
-    rows, motion = engine.poses_in(body.poses, fmt, model)  # bad poses change nothing: checked before the append
+    rows, motion = engine.poses_in(body.poses, fmt, model.card)  # bad poses change nothing: checked before the append
     view = await engine.sessions.append(session_id, rows, motion)
     if view.window is None:
         return json_response({"buffered": view.buffered, "prediction": None})

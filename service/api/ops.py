@@ -9,7 +9,7 @@ from starlette.responses import Response
 from service.api.deps import EngineDep, MaybeEngineDep
 from service.api.responses import json_response
 from service.api.schemas import Health
-from service.errors import SessionStoreUnavailable
+from service.core.errors import SessionStoreUnavailable
 from service.metrics import METRICS
 
 health = APIRouter()

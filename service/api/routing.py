@@ -4,7 +4,8 @@ library's parser took about a quarter of a millisecond to read (a cProfile of th
 from __future__ import annotations
 
 import json
-from typing import Any, Callable, Coroutine
+from collections.abc import Callable, Coroutine
+from typing import Any
 
 import orjson
 from fastapi.routing import APIRoute

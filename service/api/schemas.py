@@ -6,8 +6,8 @@ from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.frames import Frame, Layout, Output, Units
-from service.registry import WINDOW_POSES
+from service.core.card import WINDOW_POSES
+from service.core.frames import Frame, Layout, Output, Units
 
 MAX_HORIZON = 100  # frames a request may ask for; the model decides what it serves
 

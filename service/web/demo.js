@@ -1,7 +1,16 @@
 // The demo page: plays a clip over WS /v1/stream and draws now, predicted and true future.
+//
+// On load the page fetches the bundled clip and the model list, picks the model for the clip, and draws the
+// clip's first frame (grey) on both canvases; nothing streams until Play.
+//
+// ?autoplay: with the parameter present in the address (any value or none: /?autoplay, and even ?autoplay=0),
+// the page presses Play itself once the clip and the model list have loaded, with what the controls hold then:
+// the model picked for the clip, the 400 ms horizon and no API key. It does not start if the model list could
+// not be loaded (the status line says why). Without it, the page waits for Play.
 "use strict";
 
-const demoStats = { connected: false, model: null, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0, error: null };
+const demoStats = { connected: false, model: null, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0,
+                    previewed: false, error: null };
 const COVERAGE = 0.9;  // the halo around each predicted joint holds its true position with this probability
 window.demoStats = demoStats;
 
@@ -16,13 +25,16 @@ let latest = null;        // { seq, frames }
 function setStatus(text) { $("status").textContent = text; }
 
 async function loadModels() {
+  // true once the model list is in; false (and the status says why) if the service refused it
   const key = $("key").value;
   const response = await fetch("/v1/models", { headers: key ? { "X-API-Key": key } : {} });
-  if (!response.ok) { setStatus("models: " + response.status); return; }
+  if (!response.ok) { setStatus("models: " + response.status); return false; }
   // the demo draws joint positions: angle models are served through the API, not drawn here
   models = (await response.json()).models.filter((m) => m.representation === "positions");
   $("model").innerHTML = models.map((m) => `<option value="${m.name}">${m.name} (${m.dataset}, ${m.skeleton.joint_names.length} joints)</option>`).join("");
   pickModelFor(clip);
+  preview();  // a clip without its own bones is drawn with the picked model's
+  return true;
 }
 
 function pickModelFor(c) {
@@ -63,9 +75,11 @@ function parseNpy(buffer) {
 async function loadFile(file) {
   const buffer = await file.arrayBuffer();
   const frames = file.name.endsWith(".npy") ? parseNpy(buffer) : JSON.parse(new TextDecoder().decode(buffer)).frames;
+  stop();
   clip = { name: file.name, frames, parents: null, box: viewBox(frames) };
   $("clipname").textContent = file.name;
   pickModelFor(clip);
+  preview();
 }
 
 async function loadBundledClip() {
@@ -97,9 +111,18 @@ function stop() {
   socket = null;
 }
 
+function preview() {
+  // before Play (or after Stop): the clip's first frame, so the canvases show what will play
+  if (!clip || socket) return;
+  $("frame").textContent = 0;
+  render(clip.frames[0], null, null, null);
+  demoStats.previewed = true;
+}
+
 function play() {
   stop();
   if (!clip) return;
+  latest = null;  // a prediction of an earlier run is not one of this run's
   const modelName = $("model").value;
   const scheme = location.protocol === "https:" ? "wss" : "ws";
   socket = new WebSocket(`${scheme}://${location.host}/v1/stream`);
@@ -148,6 +171,7 @@ function meanJointError(a, b) {
 }
 
 function draw(frame, errors) {
+  // one frame of a playing clip: now, its true future at the horizon, and the prediction for that frame
   $("frame").textContent = frame;
   const k = horizonFrames();
   const now = clip.frames[frame];
@@ -168,6 +192,12 @@ function draw(frame, errors) {
     demoStats.mpjpeMm = errors.reduce((a, b) => a + b, 0) / errors.length;
     $("mpjpe").textContent = demoStats.mpjpeMm.toFixed(1);
   }
+  render(now, truth, predicted, radius);
+  demoStats.drawn += 1;
+}
+
+function render(now, truth, predicted, radius) {
+  // the poses given (null: not drawn) on both canvases, with the predicted joints' halos where radii are given
   const parents = parentsFor($("model").value);
   for (const [id, axis] of [["front", 0], ["side", 2]]) {
     const canvas = $(id);
@@ -199,17 +229,18 @@ function draw(frame, errors) {
       }
     }
   }
-  demoStats.drawn += 1;
 }
 
 $("play").addEventListener("click", play);
 $("stop").addEventListener("click", stop);
 $("file").addEventListener("change", (e) => { if (e.target.files[0]) loadFile(e.target.files[0]).catch((err) => setStatus("clip: " + err.message)); });
-$("key").addEventListener("change", loadModels);
+$("key").addEventListener("change", () => loadModels().then((listed) => { if (listed) setStatus("ready"); }));
+$("model").addEventListener("change", preview);  // a clip without its own bones takes the model's
 
 (async () => {
   await loadBundledClip();
-  await loadModels();
+  preview();
+  if (!(await loadModels())) return;
   setStatus("ready");
-  if (new URLSearchParams(location.search).has("autoplay")) play();
+  if (new URLSearchParams(location.search).has("autoplay")) play();  // presence alone: see the top of this file
 })().catch((err) => { demoStats.error = String(err); setStatus("error: " + err.message); });

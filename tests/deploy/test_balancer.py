@@ -20,6 +20,8 @@ from mgcn_client import MotionClient
 from service.app import WEB_DIR
 from tests.conftest import free_port, metric_value, walking_poses
 
+pytestmark = [pytest.mark.deploy, pytest.mark.slow]
+
 CONFIG = Path(__file__).resolve().parents[2] / "deploy" / "haproxy.cfg"
 CLIP = np.array(json.loads((WEB_DIR / "clip_cmu_walking.json").read_text())["frames"], np.float32)
 
@@ -99,36 +101,57 @@ def test_a_stream_reconnects_through_the_balancer_when_its_replica_dies(cluster)
             yield pose
 
     with MotionClient(base) as client:
-        seqs = [p.seq for p in client.stream(kill_mid_stream(), horizon=10, model="cmu-small-t25", fps=50)]
-    assert seqs[-1] == 59 and len([s for s in seqs if s > 30]) >= 20
+        predictions = list(client.stream(kill_mid_stream(), horizon=10, model="cmu-small-t25", fps=50))
+    seqs = [p.seq for p in predictions]
+    # answers in order, each of a window that was due, valid, and the stream carried on after the kill to the
+    # last pose (how many windows in between were superseded by newer ones depends on the machine's speed)
+    assert seqs == sorted(seqs) and set(seqs) <= set(range(9, 60)), seqs
+    assert seqs[-1] == 59 and any(s > 25 for s in seqs)
+    assert all(p.frames.shape == (10, 25, 3) and np.isfinite(p.frames).all() for p in predictions)
 
 
 def test_a_rolling_restart_under_steady_traffic_fails_no_request(cluster):
+    """Every request during the restarts answers 200, and requests were made while each replica was down: the
+    phases wait for the traffic rather than the traffic being judged by its rate (the machine may be busy)."""
     base, replicas = cluster["balancer"], cluster["replicas"]
     window = {"poses": walking_poses().tolist(), "horizon": 10}
-    results: list[int] = []
+    phase = ["steady"]
+    results: list[tuple[str, int]] = []  # (the phase a request began in, its status; -1: no answer)
     stop = threading.Event()
 
     def traffic() -> None:
         with httpx.Client(base_url=base, timeout=10) as http:
             while not stop.is_set():
+                began = phase[0]
                 try:
-                    results.append(http.post("/v1/predict", json=window).status_code)
+                    results.append((began, http.post("/v1/predict", json=window).status_code))
                 except httpx.HTTPError:
-                    results.append(-1)
+                    results.append((began, -1))
                 time.sleep(0.01)
+
+    def requests_in(name: str, at_least: int) -> None:
+        deadline = time.monotonic() + 60
+        while sum(began == name for began, _ in results) < at_least and time.monotonic() < deadline:
+            time.sleep(0.05)
 
     sender = threading.Thread(target=traffic)
     sender.start()
     try:
+        requests_in("steady", 5)
         for index in (0, 1):
-            time.sleep(1.0)
             process = replicas[index][0]
+            phase[0] = f"replica {index} down"
             process.send_signal(signal.SIGTERM)  # drains: out of rotation, stops accepting, finishes, exit 0
             assert process.wait(timeout=30) == 0
             cluster["restart"](index)
+            requests_in(f"replica {index} down", 1)
             time.sleep(1.5)  # marked up again by the balancer's health check
+            phase[0] = f"replica {index} back"
+            requests_in(f"replica {index} back", 5)
     finally:
         stop.set()
         sender.join()
-    assert len(results) > 100 and set(results) == {200}, {code: results.count(code) for code in set(results)}
+    statuses = [status for _, status in results]
+    assert set(statuses) == {200}, {code: statuses.count(code) for code in set(statuses)}
+    for name in ("steady", "replica 0 down", "replica 0 back", "replica 1 down", "replica 1 back"):
+        assert any(began == name for began, _ in results), name

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
+import torch
 
 from model.data import get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split, write_cache
@@ -24,6 +26,7 @@ def test_the_cache_holds_every_split_recording_to_float16(synthetic_root, tmp_pa
             np.testing.assert_allclose(ours.frames, theirs.frames, rtol=1e-3, atol=0.5)
 
 
+@pytest.mark.slow
 def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):
     path = tmp_path / "cache.npz"
     write_cache(get_dataset("h36m"), path, synthetic_root)
@@ -32,7 +35,9 @@ def test_a_run_trains_from_the_cache_alone(synthetic_root, tmp_path):
                 "--batch-size", "64", "--stride", "10", "--threads", "1", "--data-cache", str(path),
                 "--data-root", str(tmp_path / "nothing-here"), "--out", str(out)])
     (record,) = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
-    assert record["val_mpjpe_mm"] > 0 and (out / "best.pt").exists()
+    best = torch.load(out / "best.pt", map_location="cpu", weights_only=False)
+    assert np.isfinite(record["val_mpjpe_mm"]) and best["val_mpjpe_mm"] == record["val_mpjpe_mm"]
+    assert best["args"]["data_cache"] == str(path)
 
 
 def test_a_checkpoint_split_for_transfer_joins_back_to_the_same_network(tmp_path):

@@ -22,7 +22,7 @@ def test_coverage_on_exchangeable_data_meets_the_nominal_level():
     rng = np.random.default_rng(0)
     levels = (0.5, 0.8, 0.9, 0.95)
     achieved = []
-    for trial in range(40):  # coverage holds on average over calibration draws
+    for _ in range(40):  # coverage holds on average over calibration draws
         observed = rng.normal(size=(2000, 10, 4, 3)).cumsum(axis=1) * rng.uniform(1, 20, size=(2000, 1, 1, 1))
         scale = make_scale("speed5", 1.0)(observed)
         errors = np.abs(rng.standard_t(4, size=(2000, 3, 4))) * scale[:, None, :]  # grows with speed

@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 
 def run_command(code: str, **env: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
@@ -20,6 +22,7 @@ def test_without_the_training_extras_each_command_says_what_to_install():
         assert "download.pytorch.org/whl/cpu" in result.stderr  # the CPU build, also on a stock machine
 
 
+@pytest.mark.slow
 def test_without_data_train_and_eval_name_the_folder_and_leave_nothing(tmp_path):
     out = tmp_path / "run"
     for argv in (["--horizon", "10", "--epochs", "1", "--out", str(out)],

@@ -88,6 +88,7 @@ def test_cmu_validation_holds_out_the_last_training_file(tmp_path):
     assert train[0].frames.shape == (4, 38, 3)
 
 
+@pytest.mark.slow
 def test_real_training_subjects_load_quickly(data_root):
     started = time.monotonic()
     sequences = load_split(get_dataset("h36m"), "train", data_root)

@@ -15,7 +15,8 @@ import torch
 from model.checkpoint import load_checkpoint
 from model.ensemble import EnsembleAveraged
 from model.evaluate import ensemble_predictor, load_predictor
-from model.export import export_onnx, forward_passes, main as mgcn_export, parity_error
+from model.export import export_onnx, forward_passes, parity_error
+from model.export import main as mgcn_export
 from model.mirror import MirrorAveraged
 from model.train import main as mgcn_train
 from tests.conftest import fresh_network, walking_poses
@@ -72,6 +73,7 @@ def test_ensemble_members_must_see_and_forecast_the_same_frames():
         EnsembleAveraged([fresh_network(10)])
 
 
+@pytest.mark.slow
 def test_mgcn_export_with_a_second_checkpoint_writes_the_ensemble_and_its_card(synthetic_root, tmp_path):
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size", "64",
               "--stride", "10", "--threads", "1", "--epochs", "1", "--data-root", str(synthetic_root)]

@@ -73,6 +73,7 @@ def test_a_fine_tuned_card_counts_the_training_it_started_from(tmp_path):
     assert "fine_tuned_from" not in training_record({"epoch": 3, "seconds": 1.0, "args": {"init": None}})
 
 
+@pytest.mark.slow
 def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, data_root):
     from model.export import export_checkpoint
 

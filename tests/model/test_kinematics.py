@@ -8,14 +8,14 @@ from model.kinematics import expmap_to_rotmat, forward_kinematics
 from model.skeleton import CMU, H36M
 from tests.conftest import REFERENCE, require_data
 
-
 # The exp-map files were made with a float32 epsilon in the axis normalisation; we keep it to match
 # them to the hundredth of a mm, so rotations are orthonormal to ~1e-6, not to machine precision.
 
 
 def test_rotations_are_proper():
     rotations = expmap_to_rotmat(np.random.default_rng(0).normal(size=(100, 3)))
-    np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), np.broadcast_to(np.eye(3), (100, 3, 3)), atol=1e-5)
+    identity = np.broadcast_to(np.eye(3), (100, 3, 3))
+    np.testing.assert_allclose(rotations @ rotations.transpose(0, 2, 1), identity, atol=1e-5)
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-5)
 
 

@@ -26,6 +26,7 @@ def _share_gradients(windows: torch.Tensor, replica: Replica) -> tuple[float, li
     return float(mean_loss), [p.grad.clone() for p in parameters], len(share)
 
 
+@pytest.mark.slow
 def test_two_processes_average_their_shares_into_the_whole_batch_gradient():
     windows = _windows()
     whole_loss, whole, whole_size = run_replicated(_share_gradients, 1, windows)
@@ -55,6 +56,7 @@ def _fails_on_the_follower(replica: Replica) -> None:
     replica.any(False)  # the leader waits in a collective that the follower never joins
 
 
+@pytest.mark.slow
 def test_a_follower_failing_alone_makes_the_leader_raise_its_report():
     with pytest.raises(RuntimeError, match="the follower's own failure"):
         run_replicated(_fails_on_the_follower, 2)

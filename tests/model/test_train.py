@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from model.evaluate import main as mgcn_eval
@@ -26,6 +27,7 @@ def run_and_resume(root, out) -> list[dict]:
     return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_train_resume_and_evaluate_on_synthetic_files(synthetic_root, tmp_path, capsys):
     log = run_and_resume(synthetic_root, tmp_path / "run")
     assert [r["epoch"] for r in log] == [1, 2]
@@ -39,11 +41,14 @@ def test_train_resume_and_evaluate_on_synthetic_files(synthetic_root, tmp_path, 
     assert "| walking |" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_one_epoch_on_one_real_action_within_two_minutes(data_root, tmp_path):
     log = run_and_resume(None, tmp_path / "run")
-    assert len(log) == 2 and all(r["val_mpjpe_mm"] > 0 for r in log)
+    assert len(log) == 2 and all(np.isfinite(r["val_mpjpe_mm"]) for r in log)
+    assert log[1]["train_loss_mm"] < log[0]["train_loss_mm"]  # the resumed epoch goes on learning
 
 
+@pytest.mark.slow
 def test_resume_lr_rescales_the_rest_of_the_schedule_across_later_resumes(synthetic_root, tmp_path):
     out = tmp_path / "run"
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
@@ -55,6 +60,7 @@ def test_resume_lr_rescales_the_rest_of_the_schedule_across_later_resumes(synthe
     assert [r["lr"] for r in log] == pytest.approx([5e-4, 1e-4 * 0.96, 1e-4 * 0.96])
 
 
+@pytest.mark.slow
 def test_a_resumed_run_reads_its_own_dataset_not_the_command_line(synthetic_root, tmp_path, capsys):
     out = tmp_path / "run"
     common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
@@ -82,6 +88,7 @@ def test_a_resumed_run_keeps_its_network_loss_and_the_override_that_made_it(synt
     assert [group["weight_decay"] for group in saved["optimizer"]["param_groups"]] == [0.01, 0.0]
 
 
+@pytest.mark.slow
 def test_two_phases_double_the_training_windows_and_a_resume_keeps_them(synthetic_root, tmp_path, capsys):
     out = tmp_path / "run"
     common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
@@ -102,21 +109,25 @@ def test_an_angle_model_trains_on_exp_maps_and_is_scored_by_mae_and_fk(synthetic
                 "--actions", "walking", "--epochs", "1", "--batch-size", "64", "--stride", "10", "--mirror", "0",
                 "--threads", "1", "--data-root", str(synthetic_root), "--out", str(out)])
     (record,) = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
-    assert record["val_mae_rad"] > 0 and "train_loss_rad" in record
+    assert np.isfinite(record["val_mae_rad"]) and np.isfinite(record["train_loss_rad"])
     results_path = tmp_path / "eval.json"
     mgcn_eval([str(out / "best.pt"), "--folder", "S11", "--data-root", str(synthetic_root), "--protocols", "srnn8",
                "--json", str(results_path)])
     walking = json.loads(results_path.read_text())["results"]["srnn8"]["walking"]
-    assert set(walking["model"]) == {"mae", "mae_wrapped", "fk"} and walking["model"]["mae"]["80"] > 0
+    assert set(walking["model"]) == {"mae", "mae_wrapped", "fk"}
+    mae = walking["model"]["mae"]
+    assert 0 < mae["80"] < mae["400"]  # errors grow with the horizon, for the model as for any forecast
     assert "Euler-angle MAE" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_an_angle_model_refuses_mirroring(synthetic_root, tmp_path):
     with pytest.raises(SystemExit, match="mirroring"):
         mgcn_train(["--dataset", "h36m", "--horizon", "10", "--representation", "expmap", "--mirror", "0.5",
                     "--data-root", str(synthetic_root), "--out", str(tmp_path / "run")])
 
 
+@pytest.mark.slow
 def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(synthetic_root, tmp_path):
     import torch
 
@@ -127,7 +138,7 @@ def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(
     mgcn_train(common + ["--horizon", "10", "--out", str(tmp_path / "first")])
     source = tmp_path / "first" / "best.pt"
     tuned = tmp_path / "tuned"
-    # learning rate 0: the weights stay those of --init (batch-norm statistics still adapt), with the teacher in the loss
+    # learning rate 0: the weights stay those of --init (batch-norm statistics still adapt), the teacher in the loss
     mgcn_train(common + ["--horizon", "10", "--init", str(source), "--teacher", str(source), "--lr", "0",
                          "--ema", "0.9", "--out", str(tuned)])
     before, after = torch.load(source, weights_only=False), torch.load(tuned / "best.pt", weights_only=False)
@@ -140,6 +151,7 @@ def test_init_fine_tunes_from_a_checkpoint_and_a_teacher_must_cover_the_horizon(
         mgcn_train(common + ["--horizon", "25", "--init", str(source), "--out", str(tmp_path / "other")])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("processes", [1, 2])
 def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synthetic_root, tmp_path, processes):
     """With data parallelism the signal reaches the leader only; its stop vote stops the follower at the same batch."""
@@ -171,6 +183,7 @@ def test_sigterm_stops_a_run_after_its_batch_with_a_checkpoint_that_resumes(synt
     assert json.loads(log_path.read_text().splitlines()[-1])["epoch"] == epochs[-1] + 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("windows", [[], ["--phases", "2", "--speed", "0.1"]], ids=["25fps", "speed"])
 def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_stopped(synthetic_root, tmp_path,
                                                                                     capsys, windows):
@@ -199,6 +212,7 @@ def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_sto
     assert logs[1][-1]["train_loss_mm"] == pytest.approx(logs[0][-1]["train_loss_mm"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_a_stopped_epoch_starts_over_when_the_training_set_changed_before_the_resume(synthetic_root, tmp_path,
                                                                                      capsys):
     import torch
@@ -236,6 +250,7 @@ def test_a_speed_range_is_refused_without_both_samplings_or_out_of_range_or_for_
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_speed_range_trains_on_a_window_at_every_50fps_frame_and_a_resume_keeps_it(synthetic_root, tmp_path,
                                                                                      capsys):
     import torch

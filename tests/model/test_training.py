@@ -4,11 +4,20 @@ import pytest
 import torch
 
 from model import build_model
-from model.data import load_sequences, get_dataset
+from model.data import get_dataset, load_sequences
 from model.skeleton import get_skeleton
-from model.training import (Augmenter, Recipe, WeightAverage, angle_loss, frame_weights, make_optimizer, make_train_step,
-                            motion_loss, mpjpe,
-                            resolve_precision)
+from model.training import (
+    Augmenter,
+    Recipe,
+    WeightAverage,
+    angle_loss,
+    frame_weights,
+    make_optimizer,
+    make_train_step,
+    motion_loss,
+    mpjpe,
+    resolve_precision,
+)
 from tests.conftest import require_data
 
 
@@ -53,8 +62,8 @@ def test_frame_weights_at_one_give_the_plain_mean_and_half_weight_interpolates()
     target = windows(frames=20)
     predicted = target + torch.randn_like(target)
     equal = torch.ones(20)
-    assert motion_loss(predicted, target, 1.0, equal).item() == pytest.approx(motion_loss(predicted, target, 1.0).item(),
-                                                                            rel=1e-5)
+    unweighted = motion_loss(predicted, target, 1.0).item()
+    assert motion_loss(predicted, target, 1.0, equal).item() == pytest.approx(unweighted, rel=1e-5)
     past, future = mpjpe(predicted[:, :10], target[:, :10]), mpjpe(predicted[:, 10:], target[:, 10:])
     half = mpjpe(predicted, target, frame_weights(10, 10, 0.5))
     assert half.item() == pytest.approx(((0.5 * 10 * past + 10 * future) / 15).item(), rel=1e-5)
@@ -110,6 +119,7 @@ def test_a_training_step_moves_the_weights_and_bf16_keeps_the_output_float32(pre
         assert network.eval()(windows(2)[:, :10]).dtype == torch.float32
 
 
+@pytest.mark.slow
 def test_weight_average_tracks_parameters_and_batch_norm_statistics_from_the_start():
     torch.manual_seed(0)
     network = build_model("small").train()

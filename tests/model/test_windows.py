@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from model.data import Sequence
-from model.evaluate import load_peer, main as mgcn_eval
+from model.evaluate import load_peer
+from model.evaluate import main as mgcn_eval
 from model.windows import cmu_starts, protocol_windows, srnn_starts, training_windows
 from tests.conftest import REFERENCE, require_data
 
@@ -99,6 +100,7 @@ def test_windows_with_lead_end_on_the_same_future_frames():
     np.testing.assert_array_equal(led[:, 0, 0, 0], plain[:, 0, 0, 0] - 40)
 
 
+@pytest.mark.slow
 def test_mgcn_eval_scores_the_peer_on_the_same_future_frames_as_its_published_table(tmp_path):
     """siMLPe's ONNX, given 50 frames that end where ours begin predicting, reproduces its measured S11 table."""
     require_data("h36m", "S11")
@@ -150,6 +152,7 @@ def test_mgcn_eval_scores_every_cmu_test_file_by_the_official_rule(tmp_path, cap
     assert "| directing_traffic | no file here |" in printed
 
 
+@pytest.mark.slow
 def test_mgcn_eval_reproduces_the_reference_zero_velocity_euler_mae_on_s11(tmp_path):
     require_data("h36m", "S11")
     reference = json.loads((REFERENCE / "zero_velocity_mae_S11.json").read_text())

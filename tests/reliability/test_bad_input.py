@@ -25,6 +25,7 @@ def live_server():
     _stop_process(process)
 
 
+@pytest.mark.slow
 def test_the_openapi_schema_fuzzed_gives_no_5xx_and_conforming_responses(live_server, tmp_path):
     """schemathesis against the service's own schema: every check but positive-data acceptance, which
     cannot hold because the joint count a model accepts (22, 25, 32, 38) is not expressible in the schema."""
@@ -52,20 +53,23 @@ def _json(value) -> bytes:
     return json.dumps(value, allow_nan=True).encode()
 
 
+@pytest.mark.slow
 @given(poses=wrong_poses)
 @settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
 def test_malformed_pose_payloads_get_a_4xx_and_change_no_session(client_session, poses):
     client, session_id = client_session
     before = client.get(f"/v1/sessions/{session_id}").json()["received"]
+    appended = 0
     for path in ("/v1/predict", f"/v1/sessions/{session_id}/poses"):
         response = client.post(path, content=_json({"poses": poses, "horizon": 10}),
                                headers={"content-type": "application/json"})
-        if response.status_code == 200:  # a well-formed window drawn by chance is a legal request
+        if response.status_code == 200:  # well-formed poses drawn by chance are a legal request
+            appended = len(poses) if path.endswith("/poses") else appended
             continue
         assert 400 <= response.status_code < 500, response.text
         assert set(response.json()["error"]) == {"code", "message", "details"}
     after = client.get(f"/v1/sessions/{session_id}").json()["received"]
-    assert after == before or after == before + len(poses)
+    assert after == before + appended  # a refused append added nothing; an accepted one all its poses
 
 
 @given(message=json_values)

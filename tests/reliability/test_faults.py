@@ -6,11 +6,12 @@ import asyncio
 import json
 import time
 
+import pytest
 import websockets
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.registry import LoadedModel
+from service.runtime.registry import LoadedModel
 from tests.conftest import make_settings, metric_value, walking_poses
 
 POSES = walking_poses(40)
@@ -25,7 +26,7 @@ def test_max_sessions_refuses_clearly_and_recovers(models_dir):
         ids = [client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"] for _ in range(2)]
         refused = client.post("/v1/sessions", json={"horizon": 10})
         assert refused.status_code == 429 and refused.json()["error"]["code"] == "session_limit_reached"
-        assert refused.headers["retry-after"]
+        assert refused.headers["retry-after"] == "5"
         with client.websocket_connect("/v1/stream") as ws:
             ws.send_json({"type": "hello", "horizon": 10})
             assert ws.receive_json()["code"] == "session_limit_reached"
@@ -34,10 +35,10 @@ def test_max_sessions_refuses_clearly_and_recovers(models_dir):
 
 
 def test_idle_sessions_expire(models_dir):
-    with app_client(models_dir, session_ttl_s=0.2) as client:
+    with app_client(models_dir, session_ttl_s=1.0) as client:
         session_id = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
         assert client.get(f"/v1/sessions/{session_id}").status_code == 200
-        time.sleep(0.3)
+        time.sleep(1.2)
         assert client.get(f"/v1/sessions/{session_id}").json()["error"]["code"] == "unknown_session"
 
 
@@ -69,6 +70,7 @@ def test_a_failing_inference_answers_500_and_the_server_keeps_serving(models_dir
         assert client.post("/v1/predict", json={"poses": POSES[:10].tolist(), "horizon": 10}).status_code == 200
 
 
+@pytest.mark.slow
 def test_a_vanishing_client_frees_its_session(start_server):
     _, base, port = start_server()
 
@@ -92,6 +94,7 @@ def test_a_vanishing_client_frees_its_session(start_server):
     assert httpx.get(f"{base}/v1/sessions/{session_id}").status_code == 404
 
 
+@pytest.mark.slow
 def test_a_slow_reader_gets_the_newest_prediction_not_a_backlog(start_server):
     _, _, port = start_server(MGCN_WS_MAX_MESSAGES_PER_S="100000")
 

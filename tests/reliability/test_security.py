@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+
+import numpy as np
 from fastapi.testclient import TestClient
 
 from service.app import create_app
@@ -36,8 +39,18 @@ def test_defaults_bind_loopback_and_limit_bodies():
 
 
 def test_session_ids_are_random_128_bit(client):
-    ids = {client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"] for _ in range(50)}
-    assert len(ids) == 50 and all(len(i) == 32 and int(i, 16) >= 0 for i in ids)
+    """32 lowercase hex digits, distinct, and each of the 128 bits set in about half of the ids: a counter, a
+    timestamp or a shorter random part would leave bits (nearly) constant. For a fair bit, a share outside
+    0.3-0.7 of 201 ids has odds of about 1e-8."""
+    ids = [client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"] for _ in range(200)]
+    with client.websocket_connect("/v1/stream") as ws:  # a stream's session id is drawn the same way
+        ws.send_json({"type": "hello", "horizon": 10})
+        ids.append(ws.receive_json()["session_id"])
+    assert all(re.fullmatch("[0-9a-f]{32}", i) for i in ids), ids[:3]
+    assert len(set(ids)) == len(ids)
+    bits = np.array([[int(i, 16) >> bit & 1 for bit in range(128)] for i in ids])
+    share = bits.mean(axis=0)
+    assert share.min() > 0.3 and share.max() < 0.7, (share.min(), share.max())
 
 
 def test_the_api_key_is_not_in_any_response_or_the_settings_repr(models_dir):

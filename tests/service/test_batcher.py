@@ -13,8 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from service.batcher import MicroBatcher
-from service.registry import LoadedModel
+from service.runtime.batcher import MicroBatcher
+from service.runtime.registry import LoadedModel
 from tests.conftest import walking_poses
 
 
@@ -89,43 +89,65 @@ def test_a_lone_window_runs_without_the_collector_and_a_busy_one_waits_for_it(re
     assert waited
 
 
+async def until(condition, timeout_s: float = 10.0) -> None:
+    """Yields to the event loop until `condition()` holds (a lane thread's progress, seen from the loop)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        await asyncio.sleep(0.001)
+
+
 def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_are_busy(registry, monkeypatch):
+    """The order of events decides, not their timing: the second call holds the lane until the eight behind it
+    are queued, so the machine's speed cannot change which batches form."""
     real_predict = LoadedModel.predict
     sizes: list[int] = []
+    release = threading.Event()
 
-    def slow(self, batch):
+    def held(self, batch):
         sizes.append(len(batch))
-        time.sleep(0.05)
+        if len(sizes) == 2:
+            release.wait(10)
         return real_predict(self, batch)
 
-    monkeypatch.setattr(LoadedModel, "predict", slow)
+    monkeypatch.setattr(LoadedModel, "predict", held)
     model, inputs = windows(registry, 9)
 
-    async def scenario() -> float:
+    async def scenario() -> list[np.ndarray]:
         batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
         batcher.start()
         try:
-            started = time.perf_counter()
-            await batcher.predict(inputs[:1])  # idle lane: no wait for a batch to fill
-            alone = time.perf_counter() - started
+            alone, _ = await batcher.predict(inputs[:1])  # idle lane: run at once, alone, no batch to fill
             first = asyncio.ensure_future(batcher.predict(inputs[:1]))
-            await asyncio.sleep(0.01)  # the lane is busy now: these queue and go together
-            await asyncio.gather(first, *(batcher.predict(w[None]) for w in inputs[1:]))
+            await until(lambda: len(sizes) == 2)  # the lane is busy with it now
+            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
+            await asyncio.sleep(0)  # each of them has queued (tasks run before the loop comes back here)
+            release.set()
+            answers = await asyncio.gather(first, *behind)
         finally:
             await batcher.stop()
-        return alone
+        return [alone, *(rows for rows, _ in answers)]
 
-    alone = asyncio.run(scenario())
-    assert alone < 0.05 + 0.02 and sizes == [1, 1, 8]
+    answers = asyncio.run(scenario())
+    assert sizes == [1, 1, 8]
+    np.testing.assert_allclose(np.concatenate(answers), model.predict(np.concatenate([inputs[:1], inputs])),
+                               atol=1e-3)
 
 
 def test_each_answer_times_its_wait_for_a_lane_and_its_batch_model_call(registry, monkeypatch):
     """The timing a response's Server-Timing header reports: a window that found the lane free waited for
-    nothing; windows queued behind a 50 ms call waited for it, then shared one batch's call."""
+    nothing; windows queued behind a call that held the lane for HOLD_S waited at least that, then shared one
+    batch's call. Only lower bounds and orderings, which a busy machine cannot break (it only adds time)."""
+    hold_s, call_s = 0.2, 0.05
     real_predict = LoadedModel.predict
+    calls: list[int] = []
+    release = threading.Event()
 
     def slow(self, batch):
-        time.sleep(0.05)
+        calls.append(len(batch))
+        if len(calls) == 1:
+            release.wait(10)  # the first call holds the lane while the others queue behind it
+        time.sleep(call_s)
         return real_predict(self, batch)
 
     monkeypatch.setattr(LoadedModel, "predict", slow)
@@ -136,15 +158,19 @@ def test_each_answer_times_its_wait_for_a_lane_and_its_batch_model_call(registry
         batcher.start()
         try:
             first = asyncio.ensure_future(batcher.predict(inputs[:1]))
-            await asyncio.sleep(0.01)  # the lane is busy with the first: these queue behind it
-            queued = await asyncio.gather(*(batcher.predict(w[None]) for w in inputs[1:]))
+            await until(lambda: len(calls) == 1)  # the lane is busy with the first: these queue behind it
+            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
+            await asyncio.sleep(hold_s)
+            release.set()
+            queued = await asyncio.gather(*behind)
             return (await first)[1][0], [timings[0] for _, timings in queued]
         finally:
             await batcher.stop()
 
     alone, behind = asyncio.run(scenario())
-    assert alone.queue_s < 0.01 and alone.model_s >= 0.05
-    assert all(t.queue_s >= 0.03 and t.model_s >= 0.05 for t in behind)
+    assert calls == [1, 4]  # the four queued windows went in one batch
+    assert alone.model_s >= hold_s + call_s and all(t.model_s >= call_s for t in behind)
+    assert alone.queue_s < hold_s <= min(t.queue_s for t in behind)  # it found the lane free; they did not
     assert len({t.model_s for t in behind}) == 1  # one batch, one call
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from service.errors import InvalidPoses
-from service.frames import PoseFormat, _rot_y, from_model_frame, to_model_frame
+from service.core.errors import InvalidPoses
+from service.core.frames import PoseFormat, _rot_y, from_model_frame, to_model_frame
 
 
 @pytest.fixture
@@ -26,7 +26,8 @@ def test_world_frame_removes_and_restores_root_and_heading(card):
     local = rest_pose_sequence(card, 10)
     headings = 0.3 + 0.05 * np.arange(12)
     roots = np.array([100.0, 0.0, -50.0]) + np.arange(12)[:, None] * np.array([20.0, 1.0, -10.0])
-    world = np.einsum("njc,ndc->njd", np.concatenate([local, local[-1:].repeat(2, 0)]), _rot_y(headings)) + roots[:, None]
+    extended = np.concatenate([local, local[-1:].repeat(2, 0)])
+    world = np.einsum("njc,ndc->njd", extended, _rot_y(headings)) + roots[:, None]
     fmt = PoseFormat(layout="h36m32", frame="world")
     rows, motion = to_model_frame(world[:10], fmt, card)
     np.testing.assert_allclose(rows.reshape(10, -1, 3), local[:, list(card.used_joints)], atol=1e-3)
@@ -46,8 +47,12 @@ def test_units_and_layout(card):
 
 
 def test_bad_poses(card):
-    with pytest.raises(InvalidPoses, match="shape"):
+    with pytest.raises(InvalidPoses) as joints:  # the message names both shapes, in joints
         to_model_frame(np.zeros((10, 21, 3)), PoseFormat(), card)
+    assert str(joints.value) == ("expected poses of shape [frames][22][3] (22 joints x 3 for layout model), got "
+                                 "21 joints, shape [10][21][3]")
+    with pytest.raises(InvalidPoses, match=r"\(32 joints x 3 for layout h36m32\), got shape \[4\]\[32\]\[2\]$"):
+        to_model_frame(np.zeros((4, 32, 2)), PoseFormat(layout="h36m32"), card)
     with pytest.raises(InvalidPoses, match="NaN"):
         to_model_frame(np.full((10, 22, 3), np.nan), PoseFormat(), card)
     with pytest.raises(InvalidPoses, match="beyond"):

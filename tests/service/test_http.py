@@ -1,9 +1,10 @@
+import json
 import re
 
 import numpy as np
 import pytest
 
-from service.frames import PoseFormat
+from service.core.frames import PoseFormat
 from tests.conftest import metric_value, walking_poses
 
 POSES = walking_poses()
@@ -59,7 +60,7 @@ def test_each_prediction_says_what_the_model_call_took_of_its_latency(client):
         timing = server_timing(response)
         assert set(timing) == {"queue", "model", "total"} and timing["total"] == response.json()["latency_ms"]
         assert timing["model"] > 0 and timing["queue"] >= 0
-        assert timing["model"] < timing["total"]
+        assert timing["queue"] + timing["model"] < timing["total"]  # parts of the total: one batch, one window
     session = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
     filling = client.post(f"/v1/sessions/{session}/poses", json={"poses": POSES[:9].tolist()})
     assert "server-timing" not in filling.headers  # no prediction yet, nothing to time
@@ -119,15 +120,58 @@ def test_bad_predictions_get_a_specific_error(client, payload, status, code):
     assert "Traceback" not in response.text and "/" not in response.json()["error"]["message"].replace("/v1", "")
 
 
+def test_an_unsupported_horizon_of_a_named_model_lists_the_horizons_it_serves(client):
+    served = {m["name"]: m["horizons"] for m in client.get("/v1/models").json()["models"]}
+    assert served["h36m-small-t10"] == [10] and served["h36m-small-t25"] == [10, 25]
+    for name, horizon in (("h36m-small-t10", 25), ("h36m-small-t25", 50)):
+        for path, payload in (("/v1/predict", {"poses": POSES.tolist()}), ("/v1/sessions", {})):
+            response = client.post(path, json={**payload, "model": name, "horizon": horizon})
+            assert response.status_code == 422 and error_code(response) == "unsupported_horizon"
+            assert response.json()["error"]["details"] == {"horizons": served[name]}, (name, path)
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "model": "h36m-small-t10", "horizon": 25})
+        refused = ws.receive_json()
+    assert refused["code"] == "unsupported_horizon" and "predicts 10 frames" in refused["message"]
+
+
 def test_unknown_routes_and_methods_use_the_error_shape(client):
     assert error_code(client.get("/v1/nothing")) == "not_found"
     assert error_code(client.put("/v1/predict", json={})) == "method_not_allowed"
+
+
+def chunked(body: bytes, piece: int = 64 * 1024):
+    """The body as a generator: httpx sends it with Transfer-Encoding: chunked and no Content-Length."""
+    for start in range(0, len(body), piece):
+        yield body[start:start + piece]
 
 
 def test_oversize_bodies_are_refused(client):
     response = client.post("/v1/predict", content=b"[" + b"0," * 600_000 + b"0]",
                            headers={"content-type": "application/json"})
     assert response.status_code == 413 and error_code(response) == "payload_too_large"
+
+
+def test_oversize_chunked_bodies_are_refused_in_the_same_shape_and_change_nothing(client):
+    """No Content-Length to refuse by: the limit is counted as the chunks arrive."""
+    json_type = {"content-type": "application/json"}
+    by_length = client.post("/v1/predict", content=b"[" + b"0," * 600_000 + b"0]", headers=json_type)
+    session_id = client.post("/v1/sessions", json={"horizon": 10}).json()["session_id"]
+    client.post(f"/v1/sessions/{session_id}/poses", json={"poses": POSES[:3].tolist()})
+    # a well-formed append of 3,000 poses: only its size is wrong
+    too_big = ('{"poses": ' + json.dumps(np.repeat(POSES[3:4], 3000, axis=0).round(3).tolist()) + "}").encode()
+    assert len(too_big) > client.app.state.settings.max_body_bytes
+    for path in ("/v1/predict", f"/v1/sessions/{session_id}/poses"):
+        response = client.post(path, content=chunked(too_big), headers=json_type)
+        assert response.request.headers["transfer-encoding"] == "chunked"
+        assert "content-length" not in response.request.headers
+        assert response.status_code == 413, response.text
+        assert error_code(response) == "payload_too_large"
+        assert response.json() == by_length.json()  # the same body as the Content-Length refusal
+    assert client.get(f"/v1/sessions/{session_id}").json()["received"] == 3
+    # a chunked body within the limit is read as usual
+    window = json.dumps({"poses": POSES.tolist(), "horizon": 10}).encode()
+    accepted = client.post("/v1/predict", content=chunked(window, 1000), headers=json_type)
+    assert accepted.status_code == 200 and np.array(accepted.json()["frames"]).shape == (10, 22, 3)
 
 
 def test_session_lifecycle(client):

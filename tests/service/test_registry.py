@@ -3,8 +3,9 @@ import shutil
 
 import pytest
 
-from service.errors import UnknownModel, UnsupportedHorizon
-from service.registry import ModelLoadError, ModelRegistry
+from service.core.card import ModelLoadError
+from service.core.errors import UnknownModel, UnsupportedHorizon
+from service.runtime.registry import ModelRegistry
 from tests.conftest import make_settings
 
 
@@ -18,6 +19,20 @@ def test_bundled_models_load_with_defaults_per_horizon(registry):
     assert unknown.value.details == {"models": sorted(registry.models)}
     with pytest.raises(UnsupportedHorizon, match="predicts 10 frames"):
         registry.resolve(registry.resolve(None, 10).card.name, 25)
+
+
+def test_an_unsupported_horizon_of_a_named_model_lists_that_models_horizons(registry):
+    """What the named model can serve (/v1/models' horizons of it), not every horizon of the service."""
+    assert registry.horizons() == [10, 25]
+    for name, horizon, serves in (("h36m-small-t10", 25, [10]), ("cmu-small-t10", 11, [10]),
+                                  ("h36m-small-t25", 26, [10, 25])):
+        with pytest.raises(UnsupportedHorizon) as refused:
+            registry.resolve(name, horizon)
+        assert refused.value.details == {"horizons": serves}, name
+        assert registry.horizons_of(registry.models[name]) == serves
+    with pytest.raises(UnsupportedHorizon) as no_model:  # no model named: the service's horizons
+        registry.resolve(None, 99)
+    assert no_model.value.details == {"horizons": [10, 25]}
 
 
 def test_a_corrupt_model_file_is_named(tmp_path, models_dir):

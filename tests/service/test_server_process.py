@@ -11,21 +11,30 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 
 from tests.conftest import free_port, stream_then_sigterm, walking_poses
 
 
+@pytest.mark.slow
 def test_real_server_predicts_streams_and_stops_cleanly_on_sigterm(start_server):
     process, base, port = start_server()
     poses = walking_poses()
     for horizon in (10, 25):
         answer = httpx.post(f"{base}/v1/predict", json={"poses": poses.tolist(), "horizon": horizon}, timeout=10)
         assert answer.status_code == 200 and len(answer.json()["frames"]) == horizon
+    # an over-limit body sent chunked over a real socket (no Content-Length): refused as the bytes arrive
+    too_big = b'{"poses": [' + b"[[0, 0, 0]]," * 200_000 + b"[[0, 0, 0]]]}"
+    pieces = (too_big[start:start + 65536] for start in range(0, len(too_big), 65536))
+    refused = httpx.post(f"{base}/v1/predict", content=pieces, headers={"content-type": "application/json"},
+                         timeout=30)
+    assert refused.status_code == 413 and refused.json()["error"]["code"] == "payload_too_large"
 
     assert stream_then_sigterm(process, port, poses) == 1001
     assert process.wait(timeout=15) == 0
 
 
+@pytest.mark.slow
 def test_a_drain_answers_not_ready_but_still_serves_then_stops(start_server):
     process, base, _ = start_server(MGCN_DRAIN_S="2")
     body = {"poses": walking_poses().tolist(), "horizon": 10}
@@ -40,8 +49,8 @@ def test_a_drain_answers_not_ready_but_still_serves_then_stops(start_server):
 
 def test_a_corrupt_model_fails_start_up_with_its_name(tmp_path):
     (tmp_path / "broken.onnx").write_bytes(b"not a model")
-    result = subprocess.run([sys.executable, "-m", "service.cli", "--port", str(free_port()), "--models", str(tmp_path)],
-                            capture_output=True, text=True, timeout=60)
+    result = subprocess.run([sys.executable, "-m", "service.process.cli", "--port", str(free_port()),
+                             "--models", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert result.returncode != 0
     assert "broken.onnx" in result.stderr and "Traceback" not in result.stderr
 
@@ -50,18 +59,21 @@ def _log_events(path: str) -> list[str]:
     return [json.loads(line).get("message", "") for line in Path(path).read_text().splitlines() if line.startswith("{")]
 
 
+@pytest.mark.slow
 def test_ready_is_logged_once_bound_and_a_taken_port_fails_without_it(start_server):
     process, _, port = start_server()
     assert _log_events(process.log_path).count("ready") == 1
-    taken = subprocess.run([sys.executable, "-m", "service.cli", "--port", str(port)], capture_output=True,
+    taken = subprocess.run([sys.executable, "-m", "service.process.cli", "--port", str(port)], capture_output=True,
                            text=True, timeout=60)
     assert taken.returncode != 0
-    assert '"message":"ready"' not in taken.stdout + taken.stderr and "address already in use" in (taken.stdout + taken.stderr)
+    output = taken.stdout + taken.stderr
+    assert '"message":"ready"' not in output and "address already in use" in output
 
 
+@pytest.mark.slow
 def test_the_container_healthcheck_follows_the_port_setting(start_server):
     _, _, port = start_server()
-    probe = [sys.executable, "-m", "service.healthcheck"]
+    probe = [sys.executable, "-m", "service.process.healthcheck"]
     assert subprocess.run(probe, env={**os.environ, "MGCN_PORT": str(port)}, timeout=30).returncode == 0
     assert subprocess.run(probe, env={**os.environ, "MGCN_PORT": str(free_port())}, capture_output=True,
                           timeout=30).returncode != 0

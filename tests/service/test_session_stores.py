@@ -10,10 +10,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.errors import SessionLimitReached, UnknownSession
-from service.frames import PoseFormat
-from service.redis_store import RedisSessionStore
-from service.sessions import MemorySessionStore
+from service.core.errors import SessionLimitReached, UnknownSession
+from service.core.frames import PoseFormat
+from service.stores.memory import MemorySessionStore
+from service.stores.redis_store import RedisSessionStore
 from tests.conftest import make_settings, walking_poses
 
 
@@ -56,7 +56,7 @@ def test_the_window_slides_and_keeps_the_newest_poses(make_store, registry):
 
     async def scenario() -> None:
         store = make_store()
-        view = await store.create(model, 10, PoseFormat(units="m"))
+        view = await store.create(model.card, 10, PoseFormat(units="m"))
         session_id = view.meta.session_id
         assert view.buffered == 0 and view.window is None
         poses = rows(13)
@@ -74,15 +74,45 @@ def test_the_window_slides_and_keeps_the_newest_poses(make_store, registry):
     make_store.run(scenario)
 
 
+def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_store, registry):
+    """15 poses at once, and 3 then 12: the window is exactly the newest 10, oldest first (the world motion
+    likewise its newest 2 rows)."""
+    model = registry.models["h36m-small-t10"]
+    poses = rows(15)
+    assert len(np.unique(poses, axis=0)) == 15  # every pose tells where it came from
+    motion = np.arange(15 * 4, dtype=np.float64).reshape(15, 4)
+
+    async def scenario() -> None:
+        store = make_store()
+        at_once = (await store.create(model.card, 10, PoseFormat())).meta.session_id
+        view = await store.append(at_once, poses, motion)
+        assert view.count == 15 and view.buffered == 10
+        np.testing.assert_array_equal(view.window, poses[5:])
+        np.testing.assert_array_equal(view.world, motion[-2:])
+        np.testing.assert_array_equal((await store.get(at_once)).window, poses[5:])
+
+        onto_three = (await store.create(model.card, 10, PoseFormat())).meta.session_id
+        view = await store.append(onto_three, poses[:3], motion[:3])
+        assert view.window is None and view.buffered == 3
+        view = await store.append(onto_three, poses[3:], motion[3:])
+        assert view.count == 15
+        np.testing.assert_array_equal(view.window, poses[5:])
+        np.testing.assert_array_equal(view.world, motion[-2:])
+        view = await store.append(onto_three, poses[:1], None)  # and it slides on from there
+        np.testing.assert_array_equal(view.window, np.concatenate([poses[6:], poses[:1]]))
+
+    make_store.run(scenario)
+
+
 def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_models_dir):
-    from service.registry import LoadedModel
+    from service.runtime.registry import LoadedModel
 
     model = LoadedModel(angle_models_dir / "h36m-fresh-expmap-t10.onnx", make_settings())
     fmt = PoseFormat(layout="h36m_expmap", output="both")
 
     async def scenario() -> None:
         store = make_store()
-        session_id = (await store.create(model, 10, fmt)).meta.session_id
+        session_id = (await store.create(model.card, 10, fmt)).meta.session_id
         angles = np.random.default_rng(0).normal(scale=0.3, size=(11, model.card.nodes)).astype(np.float32)
         await store.append(session_id, angles[:4], None)
         view = await store.append(session_id, angles[4:], None)
@@ -95,7 +125,7 @@ def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_mode
 def test_world_motion_keeps_the_last_two_frames(make_store, registry):
     async def scenario() -> None:
         store = make_store()
-        session_id = (await store.create(registry.models["h36m-small-t10"], 10, PoseFormat())).meta.session_id
+        session_id = (await store.create(registry.models["h36m-small-t10"].card, 10, PoseFormat())).meta.session_id
         motion = np.arange(20, dtype=np.float64).reshape(5, 4)
         await store.append(session_id, rows(3), motion[:3])
         view = await store.append(session_id, rows(2, seed=1), motion[3:])
@@ -113,12 +143,12 @@ def test_unknown_sessions_limits_and_deletion(make_store, registry):
             with pytest.raises(UnknownSession):
                 await call
         assert await store.delete("nope") is False
-        first = (await store.create(model, 10, PoseFormat())).meta.session_id
-        await store.create(model, 10, PoseFormat())
+        first = (await store.create(model.card, 10, PoseFormat())).meta.session_id
+        await store.create(model.card, 10, PoseFormat())
         with pytest.raises(SessionLimitReached):
-            await store.create(model, 10, PoseFormat())
+            await store.create(model.card, 10, PoseFormat())
         assert await store.delete(first) is True
-        await store.create(model, 10, PoseFormat())  # the freed place is usable
+        await store.create(model.card, 10, PoseFormat())  # the freed place is usable
         with pytest.raises(UnknownSession):
             await store.append(first, rows(1), None)
 
@@ -128,18 +158,18 @@ def test_unknown_sessions_limits_and_deletion(make_store, registry):
 def test_idle_sessions_expire_and_free_their_place(make_store, registry):
     model = registry.models["h36m-small-t10"]
 
-    async def scenario() -> None:
-        store = make_store(max_sessions=1, ttl_s=0.3)
-        session_id = (await store.create(model, 10, PoseFormat())).meta.session_id
-        await asyncio.sleep(0.2)
+    async def scenario() -> None:  # margins of 0.4 s either side of the TTL: a busy machine cannot blur them
+        store = make_store(max_sessions=1, ttl_s=1.0)
+        session_id = (await store.create(model.card, 10, PoseFormat())).meta.session_id
+        await asyncio.sleep(0.6)
         await store.append(session_id, rows(1), None)  # activity keeps it alive
-        await asyncio.sleep(0.2)
+        await asyncio.sleep(0.6)
         assert (await store.get(session_id)).count == 1
-        await asyncio.sleep(0.4)
+        await asyncio.sleep(1.0)
         with pytest.raises(UnknownSession):
             await store.get(session_id)
         assert await store.count() == 0
-        await store.create(model, 10, PoseFormat())
+        await store.create(model.card, 10, PoseFormat())
 
     make_store.run(scenario)
 
@@ -150,14 +180,14 @@ def test_replicas_share_sessions_and_the_limit(redis_server, registry):
     async def scenario() -> None:
         first, second = (RedisSessionStore(redis_server.url, 2, 60.0) for _ in range(2))
         try:
-            session_id = (await first.create(model, 10, PoseFormat())).meta.session_id
+            session_id = (await first.create(model.card, 10, PoseFormat())).meta.session_id
             poses = rows(10)
             await first.append(session_id, poses[:5], None)
             view = await second.append(session_id, poses[5:], None)  # the other replica continues the window
             np.testing.assert_array_equal(view.window, poses)
-            await second.create(model, 10, PoseFormat())
+            await second.create(model.card, 10, PoseFormat())
             with pytest.raises(SessionLimitReached):
-                await first.create(model, 10, PoseFormat())
+                await first.create(model.card, 10, PoseFormat())
         finally:
             await first.shutdown()
             await second.shutdown()

@@ -8,8 +8,8 @@ import struct
 import numpy as np
 import pytest
 
-from service.errors import UnsupportedUncertainty
-from service.uncertainty import Calibration, Levels
+from service.core.errors import UnsupportedUncertainty
+from service.core.uncertainty import Calibration, Levels
 from tests.conftest import walking_poses
 
 POSES = walking_poses()

@@ -8,16 +8,18 @@ import sys
 
 import httpx
 import numpy as np
+import pytest
 
 from tests.conftest import free_port, metric_value, stream_then_sigterm, walking_poses
 
 
 def test_more_than_one_worker_needs_a_shared_session_store():
-    result = subprocess.run([sys.executable, "-m", "service.cli", "--workers", "2", "--port", str(free_port())],
+    result = subprocess.run([sys.executable, "-m", "service.process.cli", "--workers", "2", "--port", str(free_port())],
                             capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "MGCN_SESSION_STORE" in result.stderr and "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_two_workers_share_sessions_and_metrics_and_drain_on_sigterm(start_server, redis_server, registry,
                                                                         tmp_path):
     metrics_dir = tmp_path / "metrics"

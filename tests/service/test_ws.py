@@ -47,6 +47,39 @@ def test_binary_f32_frames(client):
         np.testing.assert_allclose(frames, ws.receive_json()["frames"], atol=1e-3)
 
 
+def test_a_pose_of_the_wrong_joint_count_is_refused_in_joints_and_the_stream_goes_on(client):
+    """Binary and JSON alike, the error names the joint shapes expected and received, not only a byte count."""
+    with client.websocket_connect("/v1/stream") as ws:
+        hello(ws, horizon=10, encoding="f32")
+        ws.send_bytes(struct.pack("<q", 7) + POSES[0, :18].astype("<f4").tobytes())
+        assert ws.receive_json() == {
+            "type": "error", "code": "invalid_poses", "seq": 7,
+            "message": "a binary pose is 22 joints x 3 float32 (272 bytes with its sequence number); "
+                       "got 18 joints' worth (224 bytes)"}
+        ws.send_bytes(struct.pack("<q", 8) + POSES[0].astype("<f4").tobytes()[:-2])  # not whole joints
+        torn = ws.receive_json()
+        assert torn["seq"] == 8 and "22 joints x 3 float32" in torn["message"] and "270 bytes" in torn["message"]
+        for seq in range(10):  # nothing was buffered: ten good poses give the first prediction
+            ws.send_bytes(struct.pack("<q", seq) + POSES[seq].astype("<f4").tobytes())
+        assert struct.unpack_from("<q", ws.receive_bytes()) == (9,)
+    for fields, joints, sent in (({}, 22, 21), ({"layout": "h36m32"}, 32, 22)):
+        with client.websocket_connect("/v1/stream") as ws:
+            hello(ws, horizon=10, **fields)
+            ws.send_json({"type": "pose", "seq": 3, "joints": [[0.0, 0.0, 0.0]] * sent})
+            error = ws.receive_json()
+            assert error["code"] == "invalid_poses" and error["seq"] == 3
+            assert f"a pose is {joints} joints x 3" in error["message"], error
+            assert f"got {sent} joints ([{sent}][3])" in error["message"], error
+            ws.send_json({"type": "pose", "seq": 4, "joints": [[0.0, 0.0]] * joints})
+            assert f"[{joints}][3]" in (flat := ws.receive_json()["message"]) and f"got [{joints}][2]" in flat
+        with client.websocket_connect("/v1/stream") as ws:
+            hello(ws, horizon=10, encoding="f32", **fields)
+            ws.send_bytes(struct.pack("<q", 5) + np.zeros((sent, 3), "<f4").tobytes())
+            message = ws.receive_json()["message"]
+            assert f"{joints} joints x 3 float32 ({8 + 12 * joints} bytes" in message
+            assert f"got {sent} joints' worth ({8 + 12 * sent} bytes)" in message
+
+
 @pytest.mark.parametrize("message, code", [
     ({"type": "pose", "seq": 1, "joints": [[0, 0, 0]] * 21}, "invalid_poses"),
     ({"type": "pose", "seq": 1, "joints": [[1e300, 0, 0]] * 22}, "invalid_poses"),

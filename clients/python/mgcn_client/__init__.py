@@ -2,7 +2,13 @@
 
 from mgcn_client.client import AsyncMotionClient, MotionClient, StreamPrediction
 from mgcn_client.errors import (
-    InvalidRequest, NotFound, Overloaded, ServerError, ServiceError, StreamClosed, Unauthorized,
+    InvalidRequest,
+    NotFound,
+    Overloaded,
+    ServerError,
+    ServiceError,
+    StreamClosed,
+    Unauthorized,
 )
 
 __all__ = [

@@ -6,8 +6,9 @@ import asyncio
 import json
 import struct
 import time
+from collections.abc import AsyncIterator, Iterable, Iterator
 from dataclasses import dataclass
-from typing import AsyncIterator, Iterable, Iterator
+from typing import Any, Generic, TypeVar
 
 import httpx
 import numpy as np
@@ -71,15 +72,19 @@ def _pushed(body: dict):
     return None if prediction is None else _with_radius(prediction)
 
 
-def _checked(response: httpx.Response) -> dict | None:
+def _checked(response: httpx.Response) -> dict[str, Any]:
+    """The JSON body of a successful answer ({} for 204 No Content); an error answer raises its ServiceError."""
     if response.status_code == 204:
-        return None
+        return {}
     try:
         body = response.json()
     except ValueError:
         body = response.text
     if response.status_code >= 400:
         raise from_response(response.status_code, body, response.headers.get("retry-after"))
+    if not isinstance(body, dict):
+        raise ServiceError("unexpected_response", f"expected a JSON object, got {str(body)[:200]!r}",
+                           response.status_code)
     return body
 
 
@@ -109,12 +114,15 @@ def _decode(message: str | bytes, shapes: Shapes) -> StreamPrediction | None:
     if isinstance(message, bytes):
         seq, latency_ms = PREDICTION_HEADER.unpack_from(message)
         values = np.frombuffer(message, "<f4", offset=PREDICTION_HEADER.size)
-        parts, start = [], 0
-        for shape in shapes:
+        frames_shape, *optional_shapes = shapes
+        start = int(np.prod(frames_shape))
+        frames = values[:start].reshape(frames_shape)
+        optional: list[np.ndarray | None] = []
+        for shape in optional_shapes:
             count = 0 if shape is None else int(np.prod(shape))
-            parts.append(None if shape is None else values[start:start + count].reshape(shape))
+            optional.append(None if shape is None else values[start:start + count].reshape(shape))
             start += count
-        frames, positions, radius = parts
+        positions, radius = optional
         return StreamPrediction(seq, frames, latency_ms, radius, positions)
     body = json.loads(message)
     if body.get("type") == "prediction":
@@ -136,10 +144,13 @@ def _ready(message: str | bytes) -> dict:
     return body
 
 
-class _Base:
+HttpClient = TypeVar("HttpClient", httpx.Client, httpx.AsyncClient)
+
+
+class _Base(Generic[HttpClient]):
     """What both clients share: URLs, the API key, pose options, and an httpx client of `_http_class`."""
 
-    _http_class: type[httpx.Client] | type[httpx.AsyncClient]
+    _http_class: type[HttpClient]
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
                  units: str | None = None, layout: str | None = None, frame: str | None = None,
@@ -149,16 +160,16 @@ class _Base:
         self.api_key = api_key
         self.options = _options(units, layout, frame, output)
         self.headers = {"X-API-Key": api_key} if api_key else {}
-        self.http = self._http_class(base_url=self.base_url, headers=self.headers, timeout=timeout)
+        self.http: HttpClient = self._http_class(base_url=self.base_url, headers=self.headers, timeout=timeout)
 
 
-class MotionClient(_Base):
+class MotionClient(_Base[httpx.Client]):
     """Synchronous client. Poses are numpy arrays (frames, joints, 3) in the client's units and layout (an angle
     model's: exp-maps in radians; `output` "positions" or "both" adds forward kinematics)."""
 
     _http_class = httpx.Client
 
-    def __enter__(self) -> "MotionClient":
+    def __enter__(self) -> MotionClient:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -183,7 +194,7 @@ class MotionClient(_Base):
         body = _batch_body(windows, horizon, model, uncertainty, self.options)
         return _with_radius(_checked(self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
-    def session(self, horizon: int = 10, model: str | None = None, uncertainty: float | None = None) -> "Session":
+    def session(self, horizon: int = 10, model: str | None = None, uncertainty: float | None = None) -> Session:
         """A server-side window; with `uncertainty`, its pushes answer (frames, radius)."""
         body = _checked(self.http.post("/v1/sessions", json=_selection(horizon, model, uncertainty, self.options)))
         return Session(self, body["session_id"], body["horizon"])
@@ -286,7 +297,7 @@ class Session:
     def __init__(self, client: MotionClient, session_id: str, horizon: int) -> None:
         self.client, self.session_id, self.horizon = client, session_id, horizon
 
-    def __enter__(self) -> "Session":
+    def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -309,12 +320,12 @@ class Session:
                 raise
 
 
-class AsyncMotionClient(_Base):
+class AsyncMotionClient(_Base[httpx.AsyncClient]):
     """The same API as MotionClient, for asyncio code."""
 
     _http_class = httpx.AsyncClient
 
-    async def __aenter__(self) -> "AsyncMotionClient":
+    async def __aenter__(self) -> AsyncMotionClient:
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -337,8 +348,9 @@ class AsyncMotionClient(_Base):
         return _with_radius(_checked(await self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
     async def session(self, horizon: int = 10, model: str | None = None,
-                      uncertainty: float | None = None) -> "AsyncSession":
-        body = _checked(await self.http.post("/v1/sessions", json=_selection(horizon, model, uncertainty, self.options)))
+                      uncertainty: float | None = None) -> AsyncSession:
+        selection = _selection(horizon, model, uncertainty, self.options)
+        body = _checked(await self.http.post("/v1/sessions", json=selection))
         return AsyncSession(self, body["session_id"], body["horizon"])
 
     async def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None,

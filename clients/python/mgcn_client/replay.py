@@ -169,7 +169,8 @@ def _replay(argv: list[str] | None) -> None:
     print("|---|" + "---|" * len(errors))
     print("| MPJPE mm | " + " | ".join(f"{v:.1f}" for v in errors.values()) + " |")
     if latencies:
-        print(f"client-side latency: p50 {np.percentile(latencies, 50):.2f} ms, p99 {np.percentile(latencies, 99):.2f} ms")
+        p50, p99 = np.percentile(latencies, [50, 99])
+        print(f"client-side latency: p50 {p50:.2f} ms, p99 {p99:.2f} ms")
 
 
 if __name__ == "__main__":

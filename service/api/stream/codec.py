@@ -6,10 +6,11 @@ import struct
 
 import numpy as np
 
-from service.errors import InvalidPoses
+from service.core.errors import InvalidPoses
 
 POSE_HEADER = struct.Struct("<q")  # pose: int64 seq, then float32 joints*3
 PREDICTION_HEADER = struct.Struct("<qf")  # prediction: int64 seq, float32 latency_ms, then float32 frames
+JOINT_BYTES = 3 * 4  # x, y, z as float32
 
 
 def binary_layout(radius: bool, positions: bool) -> dict[str, str]:
@@ -20,13 +21,25 @@ def binary_layout(radius: bool, positions: bool) -> dict[str, str]:
     return {"pose": "int64 seq, then float32 pose_shape, little-endian", "prediction": prediction}
 
 
-def decode_pose(data: bytes, values: int) -> tuple[int, np.ndarray]:
-    """A binary pose of `values` floats -> (seq, (1, joints, 3) pose); a wrong size raises InvalidPoses."""
-    expected = POSE_HEADER.size + 4 * values
+def pose_seq(data: bytes) -> int | None:
+    """The sequence number at the head of a binary pose, or None if the frame is too short to hold one."""
+    return POSE_HEADER.unpack_from(data)[0] if len(data) >= POSE_HEADER.size else None
+
+
+def decode_pose(data: bytes, joints: int) -> tuple[int, np.ndarray]:
+    """A binary pose of `joints` x 3 float32 -> (seq, (1, joints, 3) pose); a wrong size raises InvalidPoses,
+    whose message names the joint shapes expected and received."""
+    expected = POSE_HEADER.size + JOINT_BYTES * joints
     if len(data) != expected:
-        raise InvalidPoses(f"binary pose must be {expected} bytes (int64 seq, {values} float32), got {len(data)}")
+        values = len(data) - POSE_HEADER.size
+        if values >= 0 and values % JOINT_BYTES == 0:
+            got = f"{values // JOINT_BYTES} joints' worth ({len(data)} bytes)"
+        else:
+            got = f"{len(data)} bytes: not a sequence number followed by whole joints"
+        raise InvalidPoses(f"a binary pose is {joints} joints x 3 float32 ({expected} bytes with its sequence "
+                           f"number); got {got}")
     (seq,) = POSE_HEADER.unpack_from(data)
-    return seq, np.frombuffer(data, dtype="<f4", offset=POSE_HEADER.size).reshape(1, -1, 3)
+    return seq, np.frombuffer(data, dtype="<f4", offset=POSE_HEADER.size).reshape(1, joints, 3)
 
 
 def encode_prediction(seq: int, latency_ms: float, frames: np.ndarray, radius: np.ndarray | None = None,

@@ -16,12 +16,13 @@ from starlette.websockets import WebSocketDisconnect, WebSocketState
 
 from service.api.errors import ErrorCode, ServiceError
 from service.api.security import key_matches, offered_key
-from service.api.stream.codec import binary_layout, decode_pose, encode_prediction
-from service.api.stream.messages import MESSAGE_TYPES, error_message, parse_hello
-from service.engine import Engine
-from service.errors import DomainError
+from service.api.stream.codec import binary_layout, decode_pose, encode_prediction, pose_seq
+from service.api.stream.messages import MESSAGE_TYPES, error_message, parse_hello, pose_joints
+from service.core.errors import DomainError
 from service.metrics import METRICS
-from service.sessions import Session
+from service.runtime.engine import Engine
+from service.runtime.registry import LoadedModel
+from service.stores.memory import Session
 
 CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_TRY_LATER = (
     1001, 1003, 1007, 1008, 1009, 1013)
@@ -83,6 +84,7 @@ class StreamConnection:
         self.settings = engine.settings
         self.outbox = Outbox()
         self.session: Session | None = None
+        self.model: LoadedModel | None = None  # the stream's model, set with its session at hello
         self.binary = False
         self.pending: tuple[int, np.ndarray, np.ndarray | None, float] | None = None
         self.predicting: asyncio.Task | None = None
@@ -153,13 +155,13 @@ class StreamConnection:
                 await self._control(error_message(ErrorCode.rate_limited, "too many messages; slow down"))
                 continue
             if data is not None:
-                if not self.binary or self.session is None:
+                if not self.binary or self.session is None or self.model is None:
                     await self.close(CLOSE_UNSUPPORTED, "binary frames need encoding 'f32' in hello")
                     return
-                await self._on_binary_pose(data)
+                await self._on_binary_pose(self.session, self.model, data)
                 continue
             try:
-                body = orjson.loads(text)
+                body = orjson.loads(text or "")  # a text frame (ASGI: text or bytes, one of them)
             except orjson.JSONDecodeError:
                 await self.close(CLOSE_INVALID, "not valid JSON")
                 return
@@ -193,7 +195,8 @@ class StreamConnection:
         hello = parse_hello(body)
         fmt = hello.pose_format
         model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt, hello.uncertainty)
-        self.session = self.engine.streams.open(model, horizon, fmt, hello.every, hello.uncertainty)
+        self.session = self.engine.streams.open(model.card, horizon, fmt, hello.every, hello.uncertainty)
+        self.model = model
         self.binary = hello.encoding == "f32"
         card = model.card
         joints = fmt.joints_in(card)  # answers come in the layout the poses came in
@@ -212,44 +215,44 @@ class StreamConnection:
         self.outbox.put_control(orjson.dumps(ready).decode())
 
     def _on_pose(self, body: dict) -> None:
-        if self.session is None:
+        if self.session is None or self.model is None:
             raise ServiceError(ErrorCode.invalid_request, "send hello first")
         seq = body.get("seq")
         if not isinstance(seq, int) or isinstance(seq, bool):
             raise ServiceError(ErrorCode.invalid_request, "pose messages need an integer seq")
+        fmt = self.session.pose_format
+        joints = fmt.joints_in(self.session.card)
         if "joints" not in body:
-            raise ServiceError(ErrorCode.invalid_poses, "pose messages need joints [J][3]")
-        self._accept(self.session, seq, [body["joints"]])
+            raise ServiceError(ErrorCode.invalid_poses, f"pose messages need joints [{joints}][3]")
+        self._accept(self.session, self.model, seq, pose_joints(body["joints"], joints, fmt.layout))
 
-    async def _on_binary_pose(self, data: bytes) -> None:
-        session = self.session
-        seq = None
+    async def _on_binary_pose(self, session: Session, model: LoadedModel, data: bytes) -> None:
+        seq = pose_seq(data)  # an error names the pose it answers, where the frame holds a seq
         try:
-            seq, pose = decode_pose(data, 3 * session.pose_format.joints_in(session.model.card))
-            self._accept(session, seq, pose)
+            seq, pose = decode_pose(data, session.pose_format.joints_in(session.card))
+            self._accept(session, model, seq, pose)
         except DomainError as error:
             failure = ServiceError.from_domain(error)
             await self._control(error_message(failure.code, failure.message, seq))
 
-    def _accept(self, session: Session, seq: int, poses) -> None:
-        rows, motion = self.engine.poses_in(poses, session.pose_format, session.model)
+    def _accept(self, session: Session, model: LoadedModel, seq: int, poses) -> None:
+        rows, motion = self.engine.poses_in(poses, session.pose_format, session.card)
         session.append(rows, motion)
         window = session.window()
-        if window is None or (session.count - session.model.card.input_frames) % session.every:
+        if window is None or (session.count - session.card.input_frames) % session.every:
             return
         world = None if session.world is None else session.world.copy()
         self.pending = (seq, window, world, time.perf_counter())
         if self.predicting is None or self.predicting.done():
-            self.predicting = asyncio.create_task(self._predict_pending())
+            self.predicting = asyncio.create_task(self._predict_pending(session, model))
 
-    async def _predict_pending(self) -> None:
+    async def _predict_pending(self, session: Session, model: LoadedModel) -> None:
         """Predicts the newest due window; windows that arrive meanwhile replace each other."""
-        session = self.session
         while self.pending is not None:
             seq, window, world, started = self.pending
             self.pending = None
             try:
-                (forecast,) = await self.engine.forecast(session.model, session.horizon, session.pose_format,
+                (forecast,) = await self.engine.forecast(model, session.horizon, session.pose_format,
                                                          window[None], [world], session.uncertainty)
             except DomainError as error:
                 failure = ServiceError.from_domain(error)
@@ -260,10 +263,12 @@ class StreamConnection:
                 self.outbox.put_control(message)
                 continue
             latency_ms = (time.perf_counter() - started) * 1000
-            METRICS.stream_prediction_seconds.labels(model=session.model.card.name).observe(latency_ms / 1000)
+            METRICS.stream_prediction_seconds.labels(model=session.card.name).observe(latency_ms / 1000)
+            prediction: bytes | str
             if self.binary:
-                message = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius, forecast.positions)
+                prediction = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius,
+                                               forecast.positions)
             else:
                 body = {"type": "prediction", "seq": seq, **forecast.fields(), "latency_ms": round(latency_ms, 3)}
-                message = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
-            self.outbox.put_prediction(message)
+                prediction = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
+            self.outbox.put_prediction(prediction)

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
 import orjson
 from pydantic import ConfigDict, Field, ValidationError
 
 from service.api.errors import ErrorCode, ServiceError
 from service.api.schemas import ModelSelection
-from service.frames import PoseFormat
+from service.core.errors import InvalidPoses
+from service.core.frames import PoseFormat, shape_text
 
 MESSAGE_TYPES = ("hello", "pose", "bye")
 
@@ -42,6 +44,21 @@ def parse_hello(body: dict) -> Hello:
         field = str(first["loc"][0]) if first["loc"] else "hello"
         code = ErrorCode.unsupported_horizon if field == "horizon" else ErrorCode.invalid_request
         raise ServiceError(code, f"{field}: {first['msg']}") from None
+
+
+def pose_joints(joints: object, expected: int, layout: str) -> np.ndarray:
+    """A pose message's joints -> a (1, joints, 3) array; a wrong shape raises InvalidPoses naming the joint shapes
+    expected and received (values are checked later, with the HTTP path's checks)."""
+    wanted = f"a pose is {expected} joints x 3 numbers ([{expected}][3] for layout {layout})"
+    try:
+        pose = np.asarray(joints, dtype=np.float64)
+    except (ValueError, TypeError):
+        raise InvalidPoses(f"{wanted}; got joints that are not a [joints][3] array of numbers") from None
+    if pose.shape != (expected, 3):
+        got = f"{pose.shape[0]} joints ({shape_text(pose.shape)})" if pose.ndim == 2 and pose.shape[1] == 3 \
+            else shape_text(pose.shape)
+        raise InvalidPoses(f"{wanted}; got {got}")
+    return pose[None]
 
 
 def error_message(code: ErrorCode, message: str, seq: int | None = None) -> str:

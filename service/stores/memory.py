@@ -1,54 +1,20 @@
-"""Per-client sliding windows of the latest poses, with TTL eviction and a session limit.
+"""Sessions in this process's memory: ring buffers of the latest poses, with TTL eviction and a session limit.
 
-Two stores share one async interface (SessionView in, SessionView out): the embedded memory store, and
-service.redis_store for sessions shared by several workers or replicas. Websocket streams always keep their
-window in the process that holds the connection (MemorySessionStore.open), so they need no round trip.
+Websocket streams always keep their window here, in the process that holds the connection (open), so they
+need no round trip; HTTP sessions use it through the SessionStore protocol when no Redis is configured.
 """
 
 from __future__ import annotations
 
-import secrets
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.errors import SessionLimitReached, UnknownSession
-from service.frames import PoseFormat
-from service.registry import LoadedModel
-
-WORLD_ROWS = 2  # root xyz + heading of the latest two frames: enough to extrapolate at constant velocity
-
-
-def new_session_id() -> str:
-    return secrets.token_hex(16)  # 128 random bits: a session is reachable only with its id
-
-
-@dataclass(frozen=True)
-class SessionMeta:
-    """What a session was created with; it never changes, so a store may cache it."""
-
-    session_id: str
-    model: str
-    horizon: int
-    pose_format: PoseFormat
-    every: int
-    uncertainty: float | None = None  # the coverage of the radii its predictions carry, if asked
-
-
-@dataclass(frozen=True)
-class SessionView:
-    """A session as a store reports it after create, append or get."""
-
-    meta: SessionMeta
-    count: int  # poses received since creation
-    input_frames: int
-    window: np.ndarray | None  # (input_frames, joints*3) float32 once full, else None
-    world: np.ndarray | None  # (<=2, 4) latest root xyz + heading, world frame only
-
-    @property
-    def buffered(self) -> int:
-        return min(self.count, self.input_frames)
+from service.core.card import ModelCard
+from service.core.errors import SessionLimitReached, UnknownSession
+from service.core.frames import PoseFormat
+from service.stores.base import WORLD_ROWS, SessionMeta, SessionView, new_session_id
 
 
 @dataclass
@@ -56,7 +22,7 @@ class Session:
     """A ring buffer of the latest `input_frames` model-frame poses (float32 mm, joints*3)."""
 
     session_id: str
-    model: LoadedModel
+    card: ModelCard
     horizon: int
     pose_format: PoseFormat
     every: int = 1
@@ -67,8 +33,7 @@ class Session:
     last_used: float = field(default_factory=time.monotonic)
 
     def __post_init__(self) -> None:
-        card = self.model.card
-        self.buffer = np.zeros((card.input_frames, card.nodes), np.float32)
+        self.buffer = np.zeros((self.card.input_frames, self.card.nodes), np.float32)
 
     @property
     def buffered(self) -> int:
@@ -88,7 +53,7 @@ class Session:
         return self.buffer.copy() if self.buffered >= len(self.buffer) else None
 
     def meta(self) -> SessionMeta:
-        return SessionMeta(self.session_id, self.model.card.name, self.horizon, self.pose_format, self.every,
+        return SessionMeta(self.session_id, self.card.name, self.horizon, self.pose_format, self.every,
                            self.uncertainty)
 
     def view(self) -> SessionView:
@@ -107,13 +72,13 @@ class MemorySessionStore:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def open(self, model: LoadedModel, horizon: int, pose_format: PoseFormat, every: int = 1,
+    def open(self, card: ModelCard, horizon: int, pose_format: PoseFormat, every: int = 1,
              uncertainty: float | None = None) -> Session:
         """A new session object, for callers in this process (websocket streams)."""
         self.evict_expired()
         if len(self._sessions) >= self.max_sessions:
             raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
-        session = Session(new_session_id(), model, horizon, pose_format, every, uncertainty)
+        session = Session(new_session_id(), card, horizon, pose_format, every, uncertainty)
         self._sessions[session.session_id] = session
         return session
 
@@ -136,10 +101,10 @@ class MemorySessionStore:
             del self._sessions[key]
         return len(expired)
 
-    # the store interface (service.redis_store.RedisSessionStore has the same)
-    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat,
+    # the SessionStore protocol
+    async def create(self, card: ModelCard, horizon: int, pose_format: PoseFormat,
                      uncertainty: float | None = None) -> SessionView:
-        return self.open(model, horizon, pose_format, uncertainty=uncertainty).view()
+        return self.open(card, horizon, pose_format, uncertainty=uncertainty).view()
 
     async def meta(self, session_id: str) -> SessionMeta:
         return self.require(session_id).meta()

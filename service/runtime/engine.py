@@ -6,15 +6,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service import angles
-from service.batcher import CallTiming, MicroBatcher
-from service.errors import InvalidPoses, UnsupportedUncertainty
-from service.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
+from service.core import angles
+from service.core.card import ModelCard
+from service.core.errors import InvalidPoses, UnsupportedUncertainty
+from service.core.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
 from service.metrics import METRICS
-from service.redis_store import RedisSessionStore
-from service.registry import LoadedModel, ModelRegistry
-from service.sessions import MemorySessionStore
+from service.runtime.batcher import CallTiming, MicroBatcher
+from service.runtime.registry import LoadedModel, ModelRegistry
 from service.settings import Settings
+from service.stores.base import SessionStore
+from service.stores.memory import MemorySessionStore
+from service.stores.redis_store import RedisSessionStore
 
 
 @dataclass(frozen=True)
@@ -47,7 +49,7 @@ class Engine:
         # websocket streams keep their window here, in the process holding the connection; HTTP sessions
         # live in the configured store (the same one by default)
         self.streams = MemorySessionStore(settings.max_sessions, settings.session_ttl_s)
-        self.sessions = self.streams if settings.session_store == "memory" else RedisSessionStore(
+        self.sessions: SessionStore = self.streams if settings.session_store == "memory" else RedisSessionStore(
             settings.session_store, settings.max_sessions, settings.session_ttl_s)
 
     def start(self) -> None:
@@ -73,15 +75,15 @@ class Engine:
         return model, horizon or model.card.horizon
 
     @staticmethod
-    def poses_in(poses, fmt: PoseFormat, model: LoadedModel) -> tuple[np.ndarray, np.ndarray | None]:
+    def poses_in(poses, fmt: PoseFormat, card: ModelCard) -> tuple[np.ndarray, np.ndarray | None]:
         """Client poses (nested lists or an array) -> model-frame rows and world motion; bad input changes nothing."""
         try:
             array = np.asarray(poses, dtype=np.float64)
         except (ValueError, TypeError):
             raise InvalidPoses("poses must be a [frames][joints][3] array of numbers") from None
-        if model.card.representation == "expmap":
-            return angles.angles_in(array, fmt, model.card), None
-        return to_model_frame(array, fmt, model.card)
+        if card.representation == "expmap":
+            return angles.angles_in(array, fmt, card), None
+        return to_model_frame(array, fmt, card)
 
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
                        motions: list[np.ndarray | None], uncertainty: float | None = None) -> list[Forecast]:
@@ -100,9 +102,9 @@ class Engine:
     def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card, timing: CallTiming) -> Forecast:
         """An angle model's answer: exp-maps, positions by forward kinematics, or both, as the client asked."""
         rows = angles.whole_rows(future, card)
-        positions = None if fmt.output == "native" else angles.positions_out(rows, fmt.units, card)
         if fmt.output == "positions":
-            return Forecast(positions, None, timing=timing)
+            return Forecast(angles.positions_out(rows, fmt.units, card), None, timing=timing)
+        positions = angles.positions_out(rows, fmt.units, card) if fmt.output == "both" else None
         return Forecast(angles.angles_out(rows, fmt.layout, card), None, positions, timing)
 
     @staticmethod
@@ -120,7 +122,7 @@ class Engine:
         """Whole windows of client poses -> their forecasts in the client's format (one model call)."""
         rows, motions = [], []
         for poses in windows_poses:
-            window, motion = self.poses_in(poses, fmt, model)
+            window, motion = self.poses_in(poses, fmt, model.card)
             if len(window) != model.card.input_frames:
                 raise InvalidPoses(f"a window is exactly {model.card.input_frames} poses, got {len(window)}")
             rows.append(window)

@@ -16,7 +16,11 @@ import socket
 import tempfile
 import threading
 import time
+from multiprocessing.process import BaseProcess
 from pathlib import Path
+
+from service.process.server import serve_on
+from service.settings import Settings
 
 log = logging.getLogger("service")
 RESTART_PAUSE_S = 1.0
@@ -25,9 +29,6 @@ ORPHAN_CHECK_S = 0.5
 
 def _worker(overrides: dict, sock: socket.socket, parent: int) -> None:
     """One worker process (spawned: nothing of the parent's onnxruntime state is inherited)."""
-    from service.cli import serve_on
-    from service.settings import Settings
-
     threading.Thread(target=_stop_when_orphaned, args=(parent,), daemon=True).start()
     serve_on(Settings(**overrides), [sock])
 
@@ -43,10 +44,10 @@ class Supervisor:
     def __init__(self, overrides: dict, workers: int, sock: socket.socket) -> None:
         self.overrides, self.workers, self.sock = overrides, workers, sock
         self.context = multiprocessing.get_context("spawn")
-        self.processes: list[multiprocessing.Process] = []
+        self.processes: list[BaseProcess] = []
         self.stopping = False
 
-    def _start_one(self) -> multiprocessing.Process:
+    def _start_one(self) -> BaseProcess:
         process = self.context.Process(target=_worker, args=(self.overrides, self.sock, os.getpid()), daemon=False)
         process.start()
         return process
@@ -55,7 +56,7 @@ class Supervisor:
         self.stopping = True
         for process in self.processes:
             if process.is_alive():
-                os.kill(process.pid, signal.SIGTERM)
+                process.terminate()  # SIGTERM on POSIX
 
     def run(self) -> int:
         """Runs until SIGTERM or SIGINT; the exit status is 0 when every worker stopped cleanly."""

@@ -1,20 +1,17 @@
-"""Model cards and onnxruntime sessions: loaded, validated and warmed up once at start-up."""
+"""The model card: what an exported model declares about itself (skeleton, frames, units, calibration).
+
+Both sides read it: export writes it into the ONNX file's metadata, the service validates it at load.
+"""
 
 from __future__ import annotations
 
 import json
-import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import onnxruntime
 
-from service.errors import UnknownModel, UnsupportedHorizon
-from service.settings import Settings
-from service.uncertainty import Calibration
-
-log = logging.getLogger(__name__)
+from service.core.uncertainty import Calibration
 
 CARD_FORMAT = "mgcn-onnx/1"
 REPRESENTATION_UNITS = {"positions": "mm", "expmap": "rad"}
@@ -39,7 +36,7 @@ class CardAngles:
         return len(self.fixed_row)
 
     @classmethod
-    def from_card(cls, angles: dict) -> "CardAngles":
+    def from_card(cls, angles: dict) -> CardAngles:
         limit = angles.get("max_rotation_rad")
         result = cls(tuple(int(d) for d in angles["dims"]), np.asarray(angles["fixed_row"], np.float64),
                      None if limit is None else float(limit))
@@ -83,8 +80,23 @@ class ModelCard:
         """Values per pose the network sees: joint coordinates, or an angle model's moving exp-map dimensions."""
         return len(self.angles.dims) if self.angles else 3 * self.joints
 
+    @property
+    def expmap(self) -> CardAngles:
+        """An angle model's exp-map dimensions (from_dict checked that an expmap card has them)."""
+        if self.angles is None:
+            raise ValueError(f"model {self.name} predicts positions: it has no exp-map dimensions")
+        return self.angles
+
+    @property
+    def bone_offsets_mm(self) -> np.ndarray:
+        """(full_tree_joints, 3) bone offsets for forward kinematics (from_dict checked that an expmap card has
+        them)."""
+        if self.offsets_mm is None:
+            raise ValueError(f"model {self.name} has no bone offsets: it predicts positions")
+        return self.offsets_mm
+
     @classmethod
-    def from_json(cls, text: str, source: Path) -> "ModelCard":
+    def from_json(cls, text: str, source: Path) -> ModelCard:
         try:
             card = json.loads(text)
         except ValueError as error:
@@ -92,7 +104,7 @@ class ModelCard:
         return cls.from_dict(card, source)
 
     @classmethod
-    def from_dict(cls, card: dict, source: Path) -> "ModelCard":
+    def from_dict(cls, card: dict, source: Path) -> ModelCard:
         """A card from its parsed JSON (for a caller that also reads fields the service does not keep)."""
         try:
             if card.get("format") != CARD_FORMAT:
@@ -134,95 +146,3 @@ class ModelCard:
             raise ModelLoadError(f"{source}: the model observes {result.input_frames} poses; the API sends "
                                  f"windows of {WINDOW_POSES}")
         return result
-
-
-def session_options(threads: int, allow_spinning: bool) -> onnxruntime.SessionOptions:
-    """How the service runs every model (the predictor benchmark runs them the same way)."""
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = threads
-    options.inter_op_num_threads = 1
-    options.graph_optimization_level = onnxruntime.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if allow_spinning else "0")
-    return options
-
-
-class LoadedModel:
-    """One ONNX model ready to predict batches; onnxruntime's run() is safe to call from many threads."""
-
-    def __init__(self, path: Path, settings: Settings) -> None:
-        options = session_options(settings.threads, settings.allow_spinning)
-        try:
-            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as error:  # onnxruntime raises its own exception types for corrupt files
-            raise ModelLoadError(f"{path}: not a loadable ONNX model ({type(error).__name__}: {error})") from None
-        metadata = self.session.get_modelmeta().custom_metadata_map
-        if "card" not in metadata:
-            raise ModelLoadError(f"{path}: no model card in the file's metadata_props")
-        self.card = ModelCard.from_json(metadata["card"], path)
-        self.path = path
-        inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
-        if [i.name for i in inputs] != ["poses"] or [o.name for o in outputs] != ["future"]:
-            raise ModelLoadError(f"{path}: expected input 'poses' and output 'future'")
-        self.warm_up()
-
-    def predict(self, windows: np.ndarray) -> np.ndarray:
-        """(batch, input_frames, nodes) float32 -> (batch, horizon, nodes) float32, in the card's units."""
-        return self.session.run(None, {"poses": windows})[0]
-
-    def warm_up(self) -> None:
-        """Runs every batch size class once so the first real request pays no allocation cost."""
-        nodes = self.card.nodes
-        for batch in (1, 8, 32):
-            future = self.predict(np.zeros((batch, self.card.input_frames, nodes), np.float32))
-            if future.shape != (batch, self.card.horizon, nodes) or not np.isfinite(future).all():
-                raise ModelLoadError(f"{self.path}: warm-up gave output of shape {future.shape}, "
-                                     f"expected (batch, {self.card.horizon}, {nodes}) and finite")
-
-
-class ModelRegistry:
-    """Every model of a folder, by name, with a default per horizon."""
-
-    def __init__(self, models: list[LoadedModel]) -> None:
-        self.models = {m.card.name: m for m in models}
-        self._defaults: dict[int, LoadedModel] = {}
-        # the default for a horizon: a one-pass Human3.6M position model, what the stream capacity is sized for
-        # (angle models, and mirror-averaged or ensemble ones at several passes a window, are asked for by name)
-        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.passes,
-                                                   m.card.skeleton != "h36m", m.card.name)):
-            self._defaults.setdefault(model.card.horizon, model)
-
-    @classmethod
-    def load(cls, settings: Settings) -> "ModelRegistry":
-        folder = settings.models_dir
-        paths = sorted(Path(folder).glob("*.onnx"))
-        if not paths:
-            raise ModelLoadError(f"{folder}: no *.onnx models in the models folder")
-        models = [LoadedModel(path, settings) for path in paths]
-        names = [m.card.name for m in models]
-        if len(set(names)) != len(names):
-            raise ModelLoadError(f"{folder}: two model files declare the same model name")
-        for model in models:
-            log.info("loaded model", extra={"model": model.card.name, "path": str(model.path)})
-        return cls(models)
-
-    def resolve(self, name: str | None, horizon: int | None) -> LoadedModel:
-        """The named model, or the default one for the horizon (a longer model serves a shorter horizon)."""
-        if name is not None:
-            if name not in self.models:
-                raise UnknownModel(f"no model named {name!r}", {"models": sorted(self.models)})
-            model = self.models[name]
-            if horizon is not None and horizon > model.card.horizon:
-                raise UnsupportedHorizon(f"model {name} predicts {model.card.horizon} frames, not {horizon}",
-                                         {"horizons": self.horizons()})
-            return model
-        horizon = horizon or min(self._defaults)
-        if horizon in self._defaults:
-            return self._defaults[horizon]
-        longer = [m for h, m in sorted(self._defaults.items()) if h > horizon]
-        if not longer:
-            raise UnsupportedHorizon(f"no model predicts {horizon} frames; available horizons: {self.horizons()}",
-                                     {"horizons": self.horizons()})
-        return longer[0]
-
-    def horizons(self) -> list[int]:
-        return sorted(self._defaults)

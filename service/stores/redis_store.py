@@ -8,15 +8,17 @@ session limit across replicas. The library (redis.asyncio) speaks the protocol; 
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import cast
 
 import numpy as np
 import redis.asyncio as redis
 from redis.exceptions import RedisError
+from redis.typing import EncodableT
 
-from service.errors import SessionLimitReached, SessionStoreUnavailable, UnknownSession
-from service.frames import PoseFormat
-from service.registry import LoadedModel
-from service.sessions import WORLD_ROWS, SessionMeta, SessionView, new_session_id
+from service.core.card import ModelCard
+from service.core.errors import SessionLimitReached, SessionStoreUnavailable, UnknownSession
+from service.core.frames import PoseFormat
+from service.stores.base import WORLD_ROWS, SessionMeta, SessionView, new_session_id
 
 KEY_PREFIX = "mgcn:{sessions}"  # one hash slot: the scripts touch the index and a session together
 WORLD_ROW_BYTES = 4 * 8  # root x, y, z, heading as float64
@@ -78,10 +80,11 @@ class RedisSessionStore:
         while len(self._meta) > META_CACHE:
             self._meta.popitem(last=False)
 
-    async def create(self, model: LoadedModel, horizon: int, pose_format: PoseFormat,
+    async def create(self, card: ModelCard, horizon: int, pose_format: PoseFormat,
                      uncertainty: float | None = None) -> SessionView:
-        card, session_id = model.card, new_session_id()
-        arguments = [self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
+        session_id = new_session_id()
+        arguments: list[EncodableT] = [
+                     self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
                      pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * card.nodes,
                      "" if uncertainty is None else repr(uncertainty), pose_format.output]
         try:
@@ -104,8 +107,8 @@ class RedisSessionStore:
     async def append(self, session_id: str, rows: np.ndarray, motion: np.ndarray | None) -> SessionView:
         meta = await self.meta(session_id)
         world = b"" if motion is None else np.ascontiguousarray(motion, "<f8").tobytes()
-        arguments = [session_id, self.ttl_ms, np.ascontiguousarray(rows, "<f4").tobytes(), len(rows), world,
-                     WORLD_ROWS * WORLD_ROW_BYTES]
+        arguments: list[EncodableT] = [session_id, self.ttl_ms, np.ascontiguousarray(rows, "<f4").tobytes(),
+                                       len(rows), world, WORLD_ROWS * WORLD_ROW_BYTES]
         try:
             reply = await self._append(keys=[self._index, self._key(session_id)], args=arguments)
         except RedisError as error:
@@ -124,7 +127,9 @@ class RedisSessionStore:
         self._meta.pop(session_id, None)
         try:
             async with self.client.pipeline(transaction=True) as pipe:
-                deleted, _ = await pipe.delete(self._key(session_id)).zrem(self._index, session_id).execute()
+                pipe.delete(self._key(session_id))  # queued on the pipeline (MULTI), sent by execute
+                pipe.zrem(self._index, session_id)
+                deleted, _ = await pipe.execute()
         except RedisError as error:
             raise _unavailable(error) from None
         return bool(deleted)
@@ -146,14 +151,14 @@ class RedisSessionStore:
         await self.client.aclose()
 
     async def _fields(self, session_id: str) -> tuple[SessionMeta, dict[bytes, bytes]]:
-        try:
-            fields = await self.client.hgetall(self._key(session_id))
+        try:  # bytes keys and values: the client is made without decode_responses
+            fields = cast(dict[bytes, bytes], await self.client.hgetall(self._key(session_id)))
         except RedisError as error:
             raise _unavailable(error) from None
         if not fields:
             raise UnknownSession()
-        fmt = PoseFormat(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
-                         frame=fields[b"frame"].decode(), output=fields.get(b"output", b"native").decode())
+        fmt = PoseFormat.parse(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
+                               frame=fields[b"frame"].decode(), output=fields.get(b"output", b"native").decode())
         uncertainty = float(fields[b"uncertainty"]) if fields.get(b"uncertainty") else None
         meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]),
                            uncertainty)

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from service.errors import InvalidPoses
-from service.frames import MAX_WORLD_MM, MM_PER, PoseFormat, check_finite, check_values
-from service.kinematics import forward_kinematics_tree
-from service.registry import ModelCard
+from service.core.card import ModelCard
+from service.core.errors import InvalidPoses
+from service.core.frames import MAX_WORLD_MM, MM_PER, PoseFormat, check_finite, check_values
+from service.core.kinematics import forward_kinematics_tree
+
 
 def _joint_columns(card: ModelCard) -> np.ndarray:
     """Row columns of the model layout's joints, joint-major then x, y, z."""
@@ -25,7 +26,7 @@ def angles_in(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> np.ndarray
     Layout "model": the card's joints in its order; otherwise the whole row as triplets (the first one the
     root translation in mm, which the model frame drops, as it drops the root rotation).
     """
-    angles = card.angles
+    angles = card.expmap
     whole = fmt.layout != "model"
     expected = fmt.joints_in(card)
     if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
@@ -44,13 +45,14 @@ def angles_in(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> np.ndarray
     else:
         rows = np.zeros((len(poses), angles.values_per_frame))
         rows[:, _joint_columns(card)] = poses.reshape(len(poses), -1)
-    return rows[:, list(angles.dims)].astype(np.float32)
+    return rows[:, np.asarray(angles.dims)].astype(np.float32)
 
 
 def whole_rows(future: np.ndarray, card: ModelCard) -> np.ndarray:
     """(T, nodes) predicted dims -> (T, values_per_frame) exp-map rows, the other values held fixed."""
-    rows = np.repeat(card.angles.fixed_row[None], len(future), axis=0)
-    rows[:, list(card.angles.dims)] = future
+    angles = card.expmap
+    rows = np.repeat(angles.fixed_row[None], len(future), axis=0)
+    rows[:, np.asarray(angles.dims)] = future
     return rows
 
 
@@ -63,5 +65,5 @@ def angles_out(rows: np.ndarray, layout: str, card: ModelCard) -> np.ndarray:
 
 def positions_out(rows: np.ndarray, units: str, card: ModelCard) -> np.ndarray:
     """(T, values_per_frame) rows -> (T, full_tree_joints, 3) float32 root-relative positions in `units`."""
-    positions = forward_kinematics_tree(rows, card.full_tree_parents, card.offsets_mm)
+    positions = forward_kinematics_tree(rows, card.full_tree_parents, card.bone_offsets_mm)
     return (positions / MM_PER[units]).astype(np.float32)

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.errors import InferenceFailed, Overloaded
+from service.core.errors import InferenceFailed, Overloaded
 from service.metrics import METRICS
-from service.registry import LoadedModel
+from service.runtime.registry import LoadedModel
 
 log = logging.getLogger(__name__)
 

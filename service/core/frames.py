@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast, get_args
 
 import numpy as np
 
-from service.errors import InvalidPoses
-from service.registry import ModelCard
+from service.core.card import ModelCard
+from service.core.errors import InvalidPoses
 
 Units = Literal["mm", "m"]
 Layout = Literal["model", "h36m32", "cmu38", "h36m_expmap", "cmu_expmap"]
@@ -28,6 +28,14 @@ class PoseFormat:
     frame: Frame = "model"
     output: Output = "native"  # angle models: "positions" or "both" adds forward kinematics
 
+    @classmethod
+    def parse(cls, units: str, layout: str, frame: str, output: str) -> PoseFormat:
+        """A format from plain strings (a session stored in Redis), each checked against its choices."""
+        for value, choices in ((units, Units), (layout, Layout), (frame, Frame), (output, Output)):
+            if value not in get_args(choices):
+                raise ValueError(f"{value!r} is not one of {get_args(choices)}")
+        return cls(cast(Units, units), cast(Layout, layout), cast(Frame, frame), cast(Output, output))
+
     def check(self, card: ModelCard) -> None:
         angles = card.representation == "expmap"
         layouts = ANGLE_LAYOUTS if angles else FULL_LAYOUTS
@@ -44,7 +52,7 @@ class PoseFormat:
         """Joints (triplets) of a pose in this layout: answers in angles come in the same layout."""
         if self.layout == "model":
             return card.joints
-        return card.angles.values_per_frame // 3 if self.layout in ANGLE_LAYOUTS else card.full_tree_joints
+        return card.expmap.values_per_frame // 3 if self.layout in ANGLE_LAYOUTS else card.full_tree_joints
 
     def frames_units(self, card: ModelCard) -> str:
         """Units of an answer's frames: an angle model's exp-maps are radians; positions are in `units`."""
@@ -62,6 +70,11 @@ def _rot_y(heading: np.ndarray) -> np.ndarray:
     c, s = np.cos(heading), np.sin(heading)
     zero, one = np.zeros_like(c), np.ones_like(c)
     return np.stack([c, zero, s, zero, one, zero, -s, zero, c], axis=-1).reshape(-1, 3, 3)
+
+
+def shape_text(shape: tuple[int, ...]) -> str:
+    """An array shape as the API writes shapes: (10, 22, 3) -> "[10][22][3]"; a single number: "a number"."""
+    return "".join(f"[{n}]" for n in shape) or "a number"
 
 
 def check_finite(poses: np.ndarray) -> None:
@@ -84,8 +97,9 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     """
     expected = fmt.joints_in(card)
     if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
-        raise InvalidPoses(f"expected poses of shape [frames][{expected}][3] for layout {fmt.layout}, "
-                        f"got {list(poses.shape)}")
+        got = f"{poses.shape[1]} joints, " if poses.ndim == 3 and poses.shape[2] == 3 else ""
+        raise InvalidPoses(f"expected poses of shape [frames][{expected}][3] ({expected} joints x 3 for layout "
+                           f"{fmt.layout}), got {got}shape {shape_text(poses.shape)}")
     mm = poses.astype(np.float64) * MM_PER[fmt.units]
     check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
     motion = None

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from service.errors import UnsupportedUncertainty
+from service.core.errors import UnsupportedUncertainty
 
 
 def joint_speed(rows: np.ndarray, steps: int) -> np.ndarray:
@@ -43,7 +43,7 @@ class Levels:
     strengths: np.ndarray  # (horizon,) power of the scale per future frame
 
     @classmethod
-    def from_card(cls, entry: dict) -> "Levels":
+    def from_card(cls, entry: dict) -> Levels:
         return cls(*(np.asarray(entry[k], np.float64) for k in ("coverages", "quantiles", "strengths")))
 
     def radii(self, scale: np.ndarray, coverage: float, horizon: int) -> np.ndarray:
@@ -64,7 +64,7 @@ class Calibration:
     speed_steps: int
 
     @classmethod
-    def from_card(cls, entry: dict) -> "Calibration":
+    def from_card(cls, entry: dict) -> Calibration:
         world = Levels.from_card(entry["world"]) if entry.get("world") else None
         return cls(Levels.from_card(entry), world, float(entry["floor_mm"]), int(entry["speed_steps"]))
 
@@ -72,14 +72,17 @@ class Calibration:
     def levels(self) -> list[float]:
         return self.model.coverages.tolist()
 
-    def check(self, coverage: float, world: bool = False) -> None:
-        if world and self.world is None:
+    def check(self, coverage: float, world: bool = False) -> Levels:
+        """The levels that give radii at `coverage` in the frame asked; UnsupportedUncertainty where none do."""
+        levels = self.world if world else self.model
+        if levels is None:
             raise UnsupportedUncertainty("this model's radii are calibrated in the model frame only; recalibrate "
                                          "it (mgcn-calibrate) for world-frame radii")
         low, high = self.model.coverages[0], self.model.coverages[-1]
         if not low <= coverage <= high:
             raise UnsupportedUncertainty(f"uncertainty {coverage} is outside the calibrated range {low}-{high}",
                                          {"range": [float(low), float(high)], "levels": self.levels})
+        return levels
 
     def radii(self, windows: np.ndarray, coverage: float, horizon: int) -> np.ndarray:
         """(n, input_frames, joints*3) model-frame mm windows -> (n, horizon, joints) radii in mm."""
@@ -89,6 +92,6 @@ class Calibration:
     def world_radii(self, windows: np.ndarray, motion: np.ndarray, coverage: float, horizon: int,
                     used_joints: list[int], full_tree_joints: int) -> np.ndarray:
         """The same windows and their root motion (n, >=2, 4) -> (n, horizon, full_tree_joints) world radii, mm."""
-        self.check(coverage, world=True)
+        world = self.check(coverage, world=True)
         scale = world_frame_scale(windows, motion, self.speed_steps, self.floor_mm, used_joints, full_tree_joints)
-        return self.world.radii(scale, coverage, horizon)
+        return world.radii(scale, coverage, horizon)

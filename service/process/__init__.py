@@ -1,0 +1,1 @@
+"""The process: mgcn-serve, its worker processes and the container health check."""

@@ -1,0 +1,1 @@
+"""Session stores behind one SessionStore protocol: in memory, or in Redis for several workers or replicas."""
