@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 
 from model.evaluate import main as mgcn_eval
 from model.train import main as mgcn_train
@@ -86,6 +87,22 @@ def test_a_resumed_run_keeps_its_network_loss_and_the_override_that_made_it(synt
     assert saved["args"]["observed_weight"] == 0.0
     assert saved["args"]["weight_decay"] == 0.01
     assert [group["weight_decay"] for group in saved["optimizer"]["param_groups"]] == [0.01, 0.0]
+
+
+@pytest.mark.slow
+def test_train_folders_choose_the_subjects_and_a_resume_keeps_them(synthetic_root, tmp_path, capsys):
+    common = ["--preset", "small", "--actions", "walking", "--batch-size", "64", "--stride", "10", "--threads", "1",
+              "--data-root", str(synthetic_root)]
+    mgcn_train(common + ["--epochs", "1", "--out", str(tmp_path / "five")])
+    five = capsys.readouterr().out
+    mgcn_train(common + ["--epochs", "1", "--train-folders", "S1", "S6", "--out", str(tmp_path / "two")])
+    two = capsys.readouterr().out
+    windows = [int(text.split(" training windows")[0].split()[-1]) for text in (five, two)]
+    assert 0 < windows[1] < windows[0] / 2  # two of the five subjects' equal-length recordings
+    mgcn_train(common + ["--epochs", "2", "--resume", "--out", str(tmp_path / "two")])
+    assert f"{windows[1]} training windows" in capsys.readouterr().out
+    best = torch.load(tmp_path / "two" / "best.pt", map_location="cpu", weights_only=False)
+    assert best["args"]["train_folders"] == ["S1", "S6"]
 
 
 @pytest.mark.slow
