@@ -109,7 +109,7 @@ def test_a_slow_reader_gets_the_newest_prediction_not_a_backlog(start_server):
             try:
                 while True:
                     received.append(json.loads(await asyncio.wait_for(ws.recv(), 2.0)))
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 return received
 
     received = asyncio.run(flood_then_read())
