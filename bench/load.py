@@ -317,7 +317,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=20.0, help="seconds per run (at most 900)")
     parser.add_argument("--repeats", type=int, default=1,
                         help="runs per session count, interleaved across counts; N is judged on the median p99 "
-                             "(this machine is shared and its speed drifts) and on no errors in any run")
+                             "(a shared machine's speed drifts between runs) and on no errors in any run")
     parser.add_argument("--model", default="h36m-small-t25", help="the shipped model the streams use, at its horizon")
     parser.add_argument("--http-rate", type=float, default=10.0, help="HTTP predictions per second beside")
     parser.add_argument("--threads", type=int, help="server onnxruntime threads (default: the server's)")

@@ -110,7 +110,7 @@ def latencies_ms(run, repeats: int) -> list[float]:
 
 
 def paired_latencies_ms(runs: list, repeats: int, block: int = 25) -> list[list[float]]:
-    """Each callable's latencies, in alternating blocks so that a noisy neighbour on this shared machine
+    """Each callable's latencies, in alternating blocks so that a noisy neighbour on a shared machine
     slows them alike and their ratio stays fair. The pause at each switch lets the other library's
     spinning threads go idle first; the first runs of a block are warm-up."""
     times: list[list[float]] = [[] for _ in runs]

@@ -7,9 +7,10 @@ The server's overhead is its reported latency minus the bare onnxruntime call at
 session options and thread count as the service). Each answer's Server-Timing header also gives the server's
 own model call, timed in its inference lane, so the overhead is reported a second way: latency minus that
 request's own call, which the idle-core penalty below does not enter. The bare call is timed twice: back to
-back, as the HTTP requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the machines
-measured here a call after 10 ms idle took about twice as long as a back-to-back one (its code and weights
-leave the caches while the core idles), so the stream's round trip is judged against the paced call.
+back, as the HTTP requests come, and paced like the stream (one call every 1 / PACE_PER_S s). On the 2-core
+CPUs measured (docs/experiments.md) a call after 10 ms idle took about twice as long as a back-to-back one (its
+code and weights leave the caches while the core idles), so the stream's round trip is judged against the paced
+call.
 """
 
 from __future__ import annotations

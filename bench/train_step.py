@@ -4,7 +4,7 @@
 
 Times the same step `mgcn-train` runs (model.training.make_train_step): forward, MPJPE loss,
 backward, clip, Adam. Every setting gets warm-up steps (compilation included), then timed blocks;
-settings are interleaved block by block so that a slow spell of this shared machine hits all of them.
+settings are interleaved block by block so that a slow spell of a shared machine hits all of them.
 Inputs are random windows of realistic scale: throughput does not depend on the data. Data-parallel
 settings (`--processes`, model/parallel.py) run one follower process beside this one, which takes the same
 steps on its share of each batch; their windows/s count the whole batch.

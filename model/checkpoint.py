@@ -149,11 +149,11 @@ def average_checkpoints(paths: list[Path], out: Path) -> Path:
     return out
 
 
-PART_BYTES = 15 * 2**20  # the device tool brings back files of at most 16 MiB
+PART_BYTES = 15 * 2**20  # parts of at most 15 MiB, for transfers that limit file size
 
 
 def split_checkpoint(path: Path, folder: Path, part_bytes: int = PART_BYTES) -> list[Path]:
-    """A checkpoint's evaluation weights in float16, in parts small enough to travel back from a remote GPU machine
+    """A checkpoint's evaluation weights in float16, in parts of at most 15 MiB, for transfers that limit file size
     (`paper` is 89 MB in float32); join_checkpoint puts them together again."""
     state = torch.load(path, map_location="cpu", weights_only=False)
     slim = {k: state[k] for k in ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args",
@@ -183,7 +183,7 @@ def join_checkpoint(parts: list[Path], out: Path) -> Path:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-checkpoint", description="Keep a checkpoint's weights alone, "
                                      "average the weights of runs of one network, or split a checkpoint's weights "
-                                     "(float16) into parts that a remote machine's 16 MiB file limit lets back, or "
+                                     "(float16) into parts of at most 15 MiB, for transfers that limit file size, or "
                                      "join them.")
     commands = parser.add_subparsers(dest="command", required=True)
     split = commands.add_parser("split")

@@ -10,8 +10,9 @@ class EnsembleAveraged(nn.Module):
     """The mean of the members' forecasts, for networks that see the same poses and forecast the same frames.
 
     Why: two networks trained apart make partly independent errors, and their mean beat either member at every
-    horizon on S11 (docs/training.md). It costs one forward pass per member, so it is a named model, never a
-    default (the registry ranks models by passes).
+    horizon; each shipped ensemble is better than its horizon's default at every horizon (docs/accuracy.md). It
+    costs one forward pass per member, so it is a named model, never a default (the registry ranks models by
+    passes).
     """
 
     def __init__(self, networks: list[nn.Module]) -> None:

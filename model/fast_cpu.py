@@ -1,11 +1,12 @@
-"""numpy in place of two torch CPU kernels that are slow on the machines measured here (tanh and dropout
-masks), and a node-axis matmul without the copies torch's own makes.
+"""numpy in place of two torch CPU kernels that are slow on the 2-core CPUs measured (tanh and dropout masks),
+and a node-axis matmul without the copies torch's own makes.
 
-On this project's CPUs torch's float32 tanh took about 10x numpy's, and its Bernoulli sampling (one
-Mersenne-Twister draw per element, one thread) about 5x these masks; together they were over a third of a
-`small` training step (docs/training.md). Both take CPU float32 and bf16 tensors (bf16 through float32),
-and fall back to torch where numpy cannot stand in: other devices and dtypes, and graph capture (ONNX export,
-torch.compile), which must see torch's own ops.
+There torch's float32 tanh took about 10x numpy's, and its Bernoulli sampling (one Mersenne-Twister draw per
+element, one thread) about 5x these masks; together they were over a third of a `small` training step, and
+replacing them took the step from 1.38x to 1.97x the unoptimised step's windows/s on Zen 4
+(docs/experiments.md). Both take CPU float32 and bf16 tensors (bf16 through float32), and fall back to torch
+where numpy cannot stand in: other devices and dtypes, and graph capture (ONNX export, torch.compile), which
+must see torch's own ops.
 """
 
 from __future__ import annotations
@@ -91,13 +92,13 @@ def node_matmul(matrix: torch.Tensor, x: torch.Tensor, bias: torch.Tensor | None
 
     torch computes a 2-D @ 3-D product as one mm with the batch folded into the columns: it transposes x
     into a copy and the result back into another, and backward copies twice more. Those copies were about
-    a fifth of a `small` training step (docs/training.md). The matrix is cast before it is broadcast, so
-    autocast casts M x K values, not batch x M x K. A bias goes into `baddbmm`, which saves a pass over the
-    result. The result keeps the product's dtype, bf16 under autocast (as autocast's own baddbmm would), so
-    the batch norm, tanh and dropout after a graph convolution run in bf16 too: casting every activation to
-    float32 and back cost 9-13% of a training step on the Xeon measured, and validation at equal steps did not
-    move beyond seed noise (docs/training.md). Graph capture keeps the plain ops, which export as one MatMul
-    and one Add.
+    a fifth of a `small` training step (19%; 12% with this function: docs/experiments.md). The matrix is cast
+    before it is broadcast, so autocast casts M x K values, not batch x M x K. A bias goes into `baddbmm`,
+    which saves a pass over the result. The result keeps the product's dtype, bf16 under autocast (as
+    autocast's own baddbmm would), so the batch norm, tanh and dropout after a graph convolution run in bf16
+    too: casting every activation to float32 and back cost 9-13% of a training step on the Xeon with AMX, and
+    validation at equal steps did not move beyond seed noise (docs/experiments.md). Graph capture keeps the
+    plain ops, which export as one MatMul and one Add.
     """
     if x.device.type != "cpu" or _capturing():
         product = matrix @ x

@@ -2,8 +2,8 @@
 every batch, and one gloo all-reduce averages the gradients, so every process takes the same optimiser step
 from the same weights.
 
-Why processes and not threads: on the 2-core Xeon measured here two one-thread processes trained 11-12% more
-windows/s than one two-thread process (docs/training.md). Much of a `small` step runs on one thread
+Why processes and not threads: on the 2-core Xeon with AMX two one-thread processes trained 11-12% more
+windows/s than one two-thread process (docs/experiments.md). Much of a `small` step runs on one thread
 whatever torch's thread count: numpy's tanh and dropout masks, Python's dispatch of a few thousand small ops,
 and ops too small to split.
 """

@@ -25,7 +25,8 @@ PRECISION_CHOICES = ("auto", "fp32", "bf16")
 
 @dataclass(frozen=True)
 class Recipe:
-    """The training changes compared in docs/training.md; the defaults are the paper's recipe."""
+    """The training changes compared in docs/experiments.md (the short-budget recipe protocol); the defaults are
+    the paper's recipe."""
 
     velocity_weight: float = 0.0  # weight of the MPJPE of frame-to-frame velocities, added to the loss
     reverse_probability: float = 0.0  # a window played backwards is also a plausible motion

@@ -39,7 +39,7 @@ class Settings(BaseSettings):
     session_ttl_s: float = Field(300.0, gt=0, description="idle sessions are evicted after this")
     max_sessions: int = Field(1000, ge=1)
     max_body_bytes: int = Field(1_000_000, ge=1024, description="largest HTTP body or websocket message")
-    max_frames_per_message: int = Field(250, ge=10, description="most poses in one request")
+    max_frames_per_message: int = Field(250, ge=10, description="most poses in one session append")
     max_batch_windows: int = Field(256, ge=1, description="most windows in one /v1/predict/batch")
     ws_compression: bool = Field(False, description="websocket permessage-deflate: CPU on every message, and "
                                                     "float poses barely compress")
@@ -50,7 +50,8 @@ class Settings(BaseSettings):
     drain_s: float = Field(0.0, ge=0, le=300, description="on SIGTERM, keep serving this long with /readyz "
                                                           "answering 503 'draining' before the port closes, so a "
                                                           "balancer's health checks take the replica out of "
-                                                          "rotation first (deploy/haproxy.cfg: 2 s)")
+                                                          "rotation first (2 s is HAProxy's detection time in "
+                                                          "deploy/haproxy.cfg: a check a second, down after two)")
 
     @field_validator("session_store")
     @classmethod

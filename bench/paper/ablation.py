@@ -36,7 +36,7 @@ PAPER = {"w/o STM": (13.1, 26.8, 52.9, 63.5), "w/o CS-B": (12.6, 25.8, 51.9, 63.
 HORIZONS = ("80", "160", "320", "400")
 PROTOCOL = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--representation", "expmap",
             "--threads", "1", "--schedule", "cosine", "--ema", "0.999", "--reverse", "0.5"]
-DEFAULT_EPOCHS = 40  # the angle model's schedule; rows recorded before --epochs existed had it
+DEFAULT_EPOCHS = 40  # the angle model's schedule; rows without an epochs field had it
 
 
 def _budget(row: dict) -> tuple[float, int]:
@@ -44,7 +44,7 @@ def _budget(row: dict) -> tuple[float, int]:
 
 
 def _seed(row: dict) -> int:
-    return row.get("seed", 0)  # rows recorded before --seed existed had seed 0
+    return row.get("seed", 0)  # rows without a seed field had seed 0
 
 
 def train_and_score(name: str, overrides: list[str], minutes: float, epochs: int, seed: int, runs: Path) -> dict:
