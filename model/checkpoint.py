@@ -36,11 +36,18 @@ def save_atomically(state: dict, path: Path) -> None:
 
 
 def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
-    """The network of a checkpoint in eval mode (the weights it was selected with), and its saved state.
-    Half-precision weights (`mgcn-checkpoint weights`) are widened to float32."""
+    """The network of a checkpoint in eval mode (the weights it was selected with), and its saved state."""
     network, state = _read(path)
-    network.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state["model"].items()})
+    load_weights(network, state["model"])
     return network.eval(), state
+
+
+def load_weights(module: torch.nn.Module, weights: dict) -> None:
+    """Saved weights into a module: float16 ones (`mgcn-checkpoint weights --half`, `compact`) widened to float32,
+    and buffers a compact checkpoint leaves out (rebuilt from the config) kept as the module built them."""
+    full = module.state_dict()
+    full.update({k: v.to(full[k].dtype) if k in full and v.is_floating_point() else v for k, v in weights.items()})
+    module.load_state_dict(full)
 
 
 RECORD_KEYS = ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args", "val_mpjpe_mm",
@@ -124,6 +131,34 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
     return predict
 
 
+LEARNED_BUFFERS = ("running_mean", "running_var", "num_batches_tracked")  # the rest are rebuilt from the config
+EPOCH_PROGRESS = ("next_batch", "order", "epoch_loss")
+
+
+def compact_checkpoint(checkpoint: Path, out: Path) -> Path:
+    """A run's last.pt small enough to keep in the repository while the run goes on later (the fd96 network:
+    about 4 MB): the live and averaged weights in float16 without the buffers the network rebuilds from its
+    config, and no optimiser state, which `mgcn-train --resume` rebuilds with a warm-up. The schedule, the RNG
+    and the recipe are kept; a run stopped inside an epoch resumes at that epoch's start."""
+    network, state = _read(checkpoint)
+    learned = {name for name, _ in network.named_parameters()} | {
+        name for name, _ in network.named_buffers() if name.endswith(LEARNED_BUFFERS)}
+
+    def small(weights: dict) -> dict:
+        return {k: v.half() if v.is_floating_point() else v for k, v in weights.items() if k in learned}
+
+    kept = {k: v for k, v in state.items() if k not in ("optimizer", *EPOCH_PROGRESS)}
+    kept["model"] = small(state["model"])
+    if state.get("training_model") is not None:
+        kept["training_model"] = small(state["training_model"])
+    if state.get("next_batch"):  # the stopped epoch is trained again from its start, on the same schedule
+        kept["epoch"] = state["epoch"] - 1
+        kept["scheduler"] = {**state["scheduler"], "last_epoch": state["scheduler"]["last_epoch"] - state["next_batch"],
+                             "_step_count": state["scheduler"]["_step_count"] - state["next_batch"]}
+    save_atomically(kept, out)
+    return out
+
+
 SOUP_KEYS = ("config", "dataset", "preset")  # what an average of runs shares with them: its network
 
 
@@ -192,6 +227,9 @@ def main(argv: list[str] | None = None) -> None:
     join = commands.add_parser("join")
     join.add_argument("parts", type=Path, nargs="+")
     join.add_argument("--out", type=Path, required=True)
+    compact = commands.add_parser("compact", help="a run's last.pt in float16 without optimiser state, to resume")
+    compact.add_argument("checkpoint", type=Path)
+    compact.add_argument("--out", type=Path, required=True)
     weights = commands.add_parser("weights", help="a checkpoint's weights and training record alone")
     weights.add_argument("checkpoint", type=Path)
     weights.add_argument("--out", type=Path, required=True)
@@ -205,6 +243,8 @@ def main(argv: list[str] | None = None) -> None:
             print(average_checkpoints(args.checkpoints, args.out))
         except ValueError as error:
             parser.error(str(error))
+    elif args.command == "compact":
+        print(compact_checkpoint(args.checkpoint, args.out))
     elif args.command == "weights":
         print(save_weights(args.checkpoint, args.out, args.half))
     elif args.command == "split":

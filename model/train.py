@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from model.batches import MAX_SPEED, TrainingWindows
-from model.checkpoint import read_checkpoint, save_atomically, torch_predictor
+from model.checkpoint import load_weights, read_checkpoint, save_atomically, torch_predictor
 from model.data import DatasetSpec, default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
 from model.data.expmap_text import FRAME_STEP
@@ -43,6 +43,7 @@ from model.training import (
 )
 
 SCHEDULES = ("step", "cosine")
+RESUME_WARMUP_STEPS = 200  # after a compact checkpoint (no Adam moments): the rate ramps up again
 DEFAULT_EPOCHS = 100
 
 
@@ -317,11 +318,20 @@ def _restore(state: dict, args: argparse.Namespace, replica: Replica, model: MGC
              generator: torch.Generator) -> float:
     """Puts a resumed run's weights, optimiser, schedule and RNG back; returns the schedule's scale (which
     --resume-lr changes, and later resumes keep)."""
-    model.load_state_dict(state.get("training_model") or state["model"])
-    optimizer.load_state_dict(state["optimizer"])
+    load_weights(model, state.get("training_model") or state["model"])
     scheduler.load_state_dict(state["scheduler"])
+    if "optimizer" in state:
+        optimizer.load_state_dict(state["optimizer"])
+    else:  # a compact checkpoint: Adam's moments start again, under a warm-up of the scheduled rate
+        print(f"the optimiser's state is rebuilt: the learning rate warms up over {RESUME_WARMUP_STEPS} steps")
+        warmup_from = scheduler.last_epoch
+        schedule = scheduler.lr_lambdas[0]
+        scheduler.lr_lambdas = [
+            lambda step: schedule(step) * min(1.0, (step - warmup_from + 1) / RESUME_WARMUP_STEPS)]
+        for group, base in zip(optimizer.param_groups, scheduler.base_lrs):
+            group["lr"] = base * scheduler.lr_lambdas[0](scheduler.last_epoch)
     if average is not None and state.get("averaged_steps"):
-        average.module.load_state_dict(state["model"])
+        load_weights(average.module, state["model"])
         average.updates = state["averaged_steps"]
     saved_rng = state.get("rng_ranks", [state["rng"]])  # a process the run did not have keeps its fresh seed
     if replica.rank < len(saved_rng):

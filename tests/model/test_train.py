@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 
+from model.checkpoint import compact_checkpoint
 from model.evaluate import main as mgcn_eval
 from model.train import main as mgcn_train
 
@@ -227,6 +229,32 @@ def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_sto
             for run in ("straight", "stopped")]
     assert [r["complete"] for r in logs[1]] == [False, True] and logs[1][-1]["epoch"] == 1
     assert logs[1][-1]["train_loss_mm"] == pytest.approx(logs[0][-1]["train_loss_mm"], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_a_compact_checkpoint_resumes_the_stopped_epoch_from_its_start_on_the_same_schedule(synthetic_root, tmp_path,
+                                                                                          capsys):
+    """mgcn-checkpoint compact keeps float16 weights and no optimiser; the resumed run trains the stopped epoch
+    again from its first batch, at the scheduled rate after a warm-up, and ends on the schedule's last step."""
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "32", "--stride", "10", "--threads", "1", "--epochs", "2", "--ema", "0.9", "--schedule", "cosine",
+              "--data-root", str(synthetic_root)]
+    run = tmp_path / "run"
+    mgcn_train(common + ["--out", str(run), "--max-minutes", "1e-9"])  # stops after the first batch
+    steps_per_epoch = int(capsys.readouterr().out.split(" training windows")[0].split()[-1]) // 32
+    full = torch.load(run / "last.pt", weights_only=False)
+    compact_checkpoint(run / "last.pt", run / "last.pt")
+    compact = torch.load(run / "last.pt", weights_only=False)
+    assert "optimizer" not in compact and "next_batch" not in compact and compact["epoch"] == 0
+    assert compact["scheduler"]["last_epoch"] == full["scheduler"]["last_epoch"] - 1 == 0
+    assert {v.dtype for v in compact["model"].values() if v.is_floating_point()} == {torch.float16}
+    assert (run / "last.pt").stat().st_size < 0.5 * len(pickle.dumps(full))
+    mgcn_train(["--resume", "--out", str(run), "--threads", "1", "--data-root", str(synthetic_root)])
+    assert "the optimiser's state is rebuilt" in capsys.readouterr().out
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in log if r["complete"]] == [1, 2]
+    assert all(np.isfinite(r["train_loss_mm"]) for r in log)
+    assert torch.load(run / "last.pt", weights_only=False)["scheduler"]["last_epoch"] == 2 * steps_per_epoch
 
 
 @pytest.mark.slow
