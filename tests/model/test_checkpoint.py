@@ -28,12 +28,11 @@ from tests.model.test_mgcn import observed_poses
 REPO = Path(__file__).resolve().parents[2]
 
 
-# The Human3.6M defaults and the angle model keep their float32 weights (an export of them is the shipped graph
-# to float rounding); the other named models' weights are float16, which moves these large random-walk forecasts
-# by up to about 0.6 mm.
+# The weights are stored in float16 (half the bytes of a clone), which moves these large random-walk forecasts by
+# up to about 2 mm (0.003 rad for the angle model); on S11 it moves the default's MPJPE by 0.01-0.07 mm.
 @pytest.mark.parametrize("name, nodes, step, limit", [
-    ("h36m-small-t10", 66, 200, 0.01), ("h36m-small-t25", 66, 200, 0.01), ("h36m-small-expmap-t10", 48, 0.05, 1e-4),
-    ("cmu-small-t10", 75, 200, 1.0)])
+    ("h36m-small-t10", 66, 200, 2.5), ("h36m-small-t25", 66, 200, 2.5), ("h36m-small-expmap-t10", 48, 0.05, 0.005),
+    ("cmu-small-t10", 75, 200, 2.5)])
 def test_the_shipped_weights_forecast_what_the_shipped_export_does(name, nodes, step, limit):
     """checkpoints/NAME.pt is the network of service/models/NAME.onnx, and its card names it by hash."""
     path = REPO / "checkpoints" / f"{name}.pt"
