@@ -154,9 +154,18 @@ def training_record(state: dict) -> dict:
     record = {"epochs": state["epoch"], "wall_time_s": round(state["seconds"], 1),
               "precision": state.get("precision", "fp32"),
               "hardware": state.get("hardware", platform.machine()), "arguments": arguments}
+    if "dataset" in state:
+        record["data"] = training_data(state)
     if arguments.get("init"):
         record["fine_tuned_from"] = _earlier_record(arguments["init"])
     return record
+
+
+def training_data(state: dict) -> dict:
+    """What a run trained on: its dataset, the folders (Human3.6M: subjects) and the actions."""
+    arguments = state.get("args", {})
+    folders = arguments.get("train_folders") or list(get_dataset(state["dataset"]).splits["train"])
+    return {"dataset": state["dataset"], "folders": list(folders), "actions": arguments.get("actions") or "all"}
 
 
 LOG_TAIL_LINES = 3

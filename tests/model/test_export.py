@@ -9,7 +9,7 @@ import torch
 
 from model.export import attach_card, export_onnx, make_card, parity_error, training_record
 from model.presets import make_config
-from tests.conftest import fresh_network
+from tests.conftest import BUNDLED_MODELS, fresh_network
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +71,19 @@ def test_a_fine_tuned_card_counts_the_training_it_started_from(tmp_path):
     first.unlink()  # a checkpoint no longer at hand is still named
     assert training_record(tail)["fine_tuned_from"] == {"checkpoint": str(first)}
     assert "fine_tuned_from" not in training_record({"epoch": 3, "seconds": 1.0, "args": {"init": None}})
+
+
+def test_a_card_says_which_subjects_and_actions_its_network_trained_on():
+    standard = {"epoch": 1, "seconds": 1.0, "dataset": "h36m", "args": {"init": None}}
+    assert training_record(standard)["data"] == {"dataset": "h36m", "folders": ["S1", "S6", "S7", "S8", "S9"],
+                                                 "actions": "all"}
+    chosen = {**standard, "args": {"init": None, "train_folders": ["S1", "S11"], "actions": ["walking"]}}
+    assert training_record(chosen)["data"] == {"dataset": "h36m", "folders": ["S1", "S11"], "actions": ["walking"]}
+    for card_path in BUNDLED_MODELS.glob("*.json"):  # every shipped card, and each ensemble member
+        card = json.loads(card_path.read_text())
+        for record in [card["training"], *card.get("ensemble", [])]:
+            assert record["data"]["folders"] == (["train"] if card["dataset"] == "cmu" else
+                                                 ["S1", "S6", "S7", "S8", "S9"])
 
 
 @pytest.mark.slow
