@@ -32,11 +32,6 @@ from service.runtime.engine import Engine, Forecast
 from service.runtime.registry import LoadedModel
 from service.stores.base import SessionView
 
-
-def _format(body) -> PoseFormat:
-    return PoseFormat(units=body.units, layout=body.layout, frame=body.frame, output=body.output)
-
-
 _ERRORS: dict[int | str, dict[str, Any]] = {status: {"model": ErrorBody, "description": text} for status, text in (
     (401, "API key missing or wrong"), (404, "unknown model or session"), (413, "body too large"),
     (422, "invalid request or poses"), (429, "overloaded or a limit reached; see Retry-After"),
@@ -68,7 +63,7 @@ def list_models(engine: EngineDep) -> Response:
 
 async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,
                    windows_poses: list) -> tuple[LoadedModel, int, list[Forecast]]:
-    fmt = _format(body)
+    fmt = body.pose_format
     model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
     return model, horizon, await engine.predict_poses(model, horizon, fmt, windows_poses, body.uncertainty)
 
@@ -94,7 +89,7 @@ async def predict(body: PredictRequest, engine: EngineDep) -> Response:
     started = time.perf_counter()
     model, horizon, (forecast,) = await _predict(engine, body, [body.poses])
     latency_ms = logs.monotonic_ms(started)
-    return json_response(_prediction_body(model, horizon, _format(body), latency_ms, **forecast.fields()),
+    return json_response(_prediction_body(model, horizon, body.pose_format, latency_ms, **forecast.fields()),
                          headers=_server_timing([forecast], latency_ms))
 
 
@@ -109,7 +104,7 @@ async def predict_batch(body: PredictBatchRequest, engine: EngineDep) -> Respons
     if body.output == "both":
         extra["positions"] = [f.positions for f in forecasts]
     latency_ms = logs.monotonic_ms(started)
-    return json_response(_prediction_body(model, horizon, _format(body), latency_ms,
+    return json_response(_prediction_body(model, horizon, body.pose_format, latency_ms,
                                           predictions=[f.frames for f in forecasts], **extra),
                          headers=_server_timing(forecasts, latency_ms))
 
@@ -118,13 +113,13 @@ def _session_info(view: SessionView, ttl_s: float) -> dict:
     meta, fmt = view.meta, view.meta.pose_format
     return {"session_id": meta.session_id, "model": meta.model, "horizon": meta.horizon, "buffered": view.buffered,
             "received": view.count, "ttl_s": ttl_s, "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame,
-            "output": fmt.output}
+            "output": fmt.output, "up": fmt.up}
 
 
 @api.post("/sessions", response_model=SessionCreated, status_code=201)
 async def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
-    fmt = _format(body)
+    fmt = body.pose_format
     model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
     view = await engine.sessions.create(model.card, horizon, fmt, body.uncertainty)
     return json_response({"session_id": view.meta.session_id, "ttl_s": engine.settings.session_ttl_s,

@@ -7,7 +7,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.core.card import WINDOW_POSES
-from service.core.frames import Frame, Layout, Output, Units
+from service.core.frames import Frame, Layout, Output, PoseFormat, Units, Up
 
 MAX_HORIZON = 100  # frames a request may ask for; the model decides what it serves
 
@@ -30,6 +30,12 @@ class PoseOptions(BaseModel):
     output: Output = Field(
         "native", description="angle models: 'native' exp-maps, 'positions' joint positions by forward kinematics "
                               "(full tree, root-relative) instead, 'both' exp-maps and positions")
+    up: Up = Field("y", description="frame 'world': the vertical axis of poses and answers, 'y' or 'z' (ROS REP "
+                                    "103: right-handed, x forward, z up); heading is removed about it")
+
+    @property
+    def pose_format(self) -> PoseFormat:
+        return PoseFormat(units=self.units, layout=self.layout, frame=self.frame, output=self.output, up=self.up)
 
 
 class ModelSelection(PoseOptions):
@@ -111,6 +117,7 @@ class SessionInfo(BaseModel):
     layout: str
     frame: str
     output: str
+    up: str
 
 
 class ModelInfo(BaseModel):

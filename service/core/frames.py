@@ -14,11 +14,14 @@ Units = Literal["mm", "m"]
 Layout = Literal["model", "h36m32", "cmu38", "h36m_expmap", "cmu_expmap"]
 Frame = Literal["model", "world"]
 Output = Literal["native", "positions", "both"]
+Up = Literal["y", "z"]  # the world frame's vertical axis: y (Human3.6M, graphics) or z (ROS REP 103)
 FULL_LAYOUTS = {"h36m32": "h36m", "cmu38": "cmu"}  # position models' full trees
 ANGLE_LAYOUTS = {"h36m_expmap": "h36m", "cmu_expmap": "cmu"}  # angle models' whole exp-map rows, as triplets
 MM_PER = {"mm": 1.0, "m": 1000.0}
 MAX_MODEL_FRAME_MM = 1.0e4  # a root-relative joint 10 m away is not a human pose
 MAX_WORLD_MM = 1.0e7
+# z-up right-handed (x forward, y left, z up) -> y-up right-handed: the same rotation for points and back (.T)
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
 @dataclass(frozen=True)
@@ -27,14 +30,16 @@ class PoseFormat:
     layout: Layout = "model"
     frame: Frame = "model"
     output: Output = "native"  # angle models: "positions" or "both" adds forward kinematics
+    up: Up = "y"  # world-frame poses: which axis is vertical
 
     @classmethod
-    def parse(cls, units: str, layout: str, frame: str, output: str) -> PoseFormat:
+    def parse(cls, units: str, layout: str, frame: str, output: str, up: str = "y") -> PoseFormat:
         """A format from plain strings (a session stored in Redis), each checked against its choices."""
-        for value, choices in ((units, Units), (layout, Layout), (frame, Frame), (output, Output)):
+        for value, choices in ((units, Units), (layout, Layout), (frame, Frame), (output, Output), (up, Up)):
             if value not in get_args(choices):
                 raise ValueError(f"{value!r} is not one of {get_args(choices)}")
-        return cls(cast(Units, units), cast(Layout, layout), cast(Frame, frame), cast(Output, output))
+        return cls(cast(Units, units), cast(Layout, layout), cast(Frame, frame), cast(Output, output),
+                   cast(Up, up))
 
     def check(self, card: ModelCard) -> None:
         angles = card.representation == "expmap"
@@ -45,6 +50,8 @@ class PoseFormat:
         if self.frame == "world" and (angles or self.layout == "model"):
             raise InvalidPoses("frame 'world' needs a position model and its full-tree layout (root and hips "
                                "present), e.g. h36m32")
+        if self.up != "y" and self.frame != "world":
+            raise InvalidPoses("up 'z' is for world-frame poses (frame 'world'); model-frame poses are y-up")
         if self.output == "both" and not angles:
             raise InvalidPoses(f"output 'both' is for angle models; {card.name} predicts positions")
 
@@ -93,7 +100,7 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     """(n, joints_in, 3) client poses -> ((n, joints*3) float32 model-frame mm, (n, 4) world motion or None).
 
     World frame: each frame's root translation and heading (the hips' direction about the vertical
-    axis) are removed, as the training data removed the global motion.
+    axis) are removed, as the training data removed the global motion; z-up poses are first turned y-up.
     """
     expected = fmt.joints_in(card)
     if poses.ndim != 3 or poses.shape[1:] != (expected, 3):
@@ -104,6 +111,8 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
     motion = None
     if fmt.frame == "world":
+        if fmt.up == "z":
+            mm = mm @ Z_UP_TO_Y_UP.T
         root_joint, (hip_a, hip_b) = 0, card.hips
         root = mm[:, root_joint]
         hips = mm[:, hip_b] - mm[:, hip_a]
@@ -153,4 +162,6 @@ def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
         steps = np.arange(1, len(poses) + 1)[:, None]
         root, heading = last[:3] + steps * velocity[:3], last[3] + steps[:, 0] * velocity[3]
         poses = np.einsum("njc,ndc->njd", poses, _rot_y(heading)) + root[:, None]
+        if fmt.up == "z":
+            poses = poses @ Z_UP_TO_Y_UP
     return (poses / MM_PER[fmt.units]).astype(np.float32)

@@ -31,7 +31,7 @@ if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 0 end
 redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[3])
 redis.call('HSET', KEYS[2], 'model', ARGV[4], 'horizon', ARGV[5], 'units', ARGV[6], 'layout', ARGV[7],
            'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'uncertainty', ARGV[12],
-           'output', ARGV[13],
+           'output', ARGV[13], 'up', ARGV[14],
            'count', 0, 'window', '', 'world', '')
 redis.call('PEXPIRE', KEYS[2], ARGV[2])
 return 1
@@ -86,7 +86,7 @@ class RedisSessionStore:
         arguments: list[EncodableT] = [
                      self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
                      pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * card.nodes,
-                     "" if uncertainty is None else repr(uncertainty), pose_format.output]
+                     "" if uncertainty is None else repr(uncertainty), pose_format.output, pose_format.up]
         try:
             created = await self._create(keys=[self._index, self._key(session_id)], args=arguments)
         except RedisError as error:
@@ -158,7 +158,8 @@ class RedisSessionStore:
         if not fields:
             raise UnknownSession()
         fmt = PoseFormat.parse(units=fields[b"units"].decode(), layout=fields[b"layout"].decode(),
-                               frame=fields[b"frame"].decode(), output=fields.get(b"output", b"native").decode())
+                               frame=fields[b"frame"].decode(), output=fields.get(b"output", b"native").decode(),
+                               up=fields.get(b"up", b"y").decode())
         uncertainty = float(fields[b"uncertainty"]) if fields.get(b"uncertainty") else None
         meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]),
                            uncertainty)

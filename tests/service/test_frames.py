@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from service.core.errors import InvalidPoses
-from service.core.frames import PoseFormat, _rot_y, from_model_frame, to_model_frame
+from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, _rot_y, from_model_frame, to_model_frame
 
 
 @pytest.fixture
@@ -35,6 +35,24 @@ def test_world_frame_removes_and_restores_root_and_heading(card):
     future = np.repeat(rows[-1:], 2, axis=0)
     restored = from_model_frame(future, fmt, card, motion)
     np.testing.assert_allclose(restored, world[10:12], atol=1e-2)  # constant-velocity extrapolation is exact here
+
+
+def test_z_up_poses_are_the_y_up_ones_turned_and_come_back_z_up(card):
+    """ROS REP 103 (x forward, y left, z up): the model sees the same rows, and the answer is turned back."""
+    local = rest_pose_sequence(card, 10)
+    roots = np.array([100.0, 0.0, -50.0]) + np.arange(10)[:, None] * np.array([20.0, 1.0, -10.0])
+    y_up = np.einsum("njc,ndc->njd", local, _rot_y(0.3 + 0.05 * np.arange(10))) + roots[:, None]
+    z_up = y_up @ Z_UP_TO_Y_UP  # each point p -> R.T p
+    assert np.allclose(z_up[..., 2], y_up[..., 1])  # height is z
+    y_fmt, z_fmt = PoseFormat(layout="h36m32", frame="world"), PoseFormat(layout="h36m32", frame="world", up="z")
+    (y_rows, y_motion), (z_rows, z_motion) = to_model_frame(y_up, y_fmt, card), to_model_frame(z_up, z_fmt, card)
+    np.testing.assert_allclose(z_rows, y_rows, atol=1e-3)
+    np.testing.assert_allclose(z_motion[:, 3], y_motion[:, 3], atol=1e-9)
+    future = np.repeat(y_rows[-1:], 3, axis=0)
+    np.testing.assert_allclose(from_model_frame(future, z_fmt, card, z_motion),
+                               from_model_frame(future, y_fmt, card, y_motion) @ Z_UP_TO_Y_UP, atol=1e-2)
+    with pytest.raises(InvalidPoses, match="up 'z' is for world-frame poses"):
+        PoseFormat(layout="h36m32", up="z").check(card)
 
 
 def test_units_and_layout(card):

@@ -4,7 +4,7 @@ import re
 import numpy as np
 import pytest
 
-from service.core.frames import PoseFormat
+from service.core.frames import Z_UP_TO_Y_UP, PoseFormat
 from tests.conftest import metric_value, walking_poses
 
 POSES = walking_poses()
@@ -74,6 +74,21 @@ def test_metres_in_metres_out(client):
     mm = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
     m = client.post("/v1/predict", json={"poses": (POSES / 1000).tolist(), "horizon": 10, "units": "m"}).json()
     np.testing.assert_allclose(np.array(m["frames"]) * 1000, mm["frames"], atol=0.05)
+
+
+def test_a_z_up_world_request_answers_the_y_up_answer_turned(client, registry):
+    card = registry.resolve(None, 10).card
+    world = np.zeros((10, 32, 3))
+    world[:, list(card.used_joints)] = POSES + np.array([0.0, 900.0, 0.0]) + np.arange(10)[:, None, None] * 15.0
+    y_up = {"poses": world.tolist(), "horizon": 10, "layout": "h36m32", "frame": "world", "uncertainty": 0.9}
+    z_up = {**y_up, "poses": (world @ Z_UP_TO_Y_UP).tolist(), "up": "z"}
+    answers = [client.post("/v1/predict", json=body) for body in (y_up, z_up)]
+    assert [a.status_code for a in answers] == [200, 200]
+    y_body, z_body = (a.json() for a in answers)
+    np.testing.assert_allclose(np.array(z_body["frames"]), np.array(y_body["frames"]) @ Z_UP_TO_Y_UP, atol=0.05)
+    np.testing.assert_allclose(z_body["radius"], y_body["radius"], atol=1e-3)
+    model_frame = client.post("/v1/predict", json={"poses": POSES.tolist(), "up": "z"})
+    assert model_frame.status_code == 422 and error_code(model_frame) == "invalid_poses"
 
 
 def test_full_tree_layout_in_and_out(client, registry):

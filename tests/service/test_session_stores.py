@@ -122,6 +122,18 @@ def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_mode
     make_store.run(scenario)
 
 
+def test_a_session_keeps_its_whole_pose_format(make_store, registry):
+    fmt = PoseFormat(units="m", layout="h36m32", frame="world", up="z")
+
+    async def scenario() -> None:
+        store = make_store()
+        session_id = (await store.create(registry.models["h36m-small-t10"].card, 10, fmt)).meta.session_id
+        assert (await store.get(session_id)).meta.pose_format == fmt
+        assert (await store.meta(session_id)).pose_format == fmt
+
+    make_store.run(scenario)
+
+
 def test_world_motion_keeps_the_last_two_frames(make_store, registry):
     async def scenario() -> None:
         store = make_store()

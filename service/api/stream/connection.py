@@ -204,7 +204,8 @@ class StreamConnection:
         frames_shape = positions_shape if fmt.output == "positions" else [horizon, joints, 3]
         ready = {"type": "ready", "session_id": self.session.session_id, "model": card.name,
                  "horizon": horizon, "fps": card.fps, "input_frames": card.input_frames,
-                 "units": fmt.frames_units(card), "layout": fmt.layout, "frame": fmt.frame, "output": fmt.output,
+                 "units": fmt.frames_units(card), "layout": fmt.layout, "frame": fmt.frame, "up": fmt.up,
+                 "output": fmt.output,
                  "encoding": hello.encoding, "pose_shape": [joints, 3], "frames_shape": frames_shape}
         if hello.uncertainty is not None:
             ready |= {"uncertainty": hello.uncertainty, "radius_shape": [horizon, joints]}

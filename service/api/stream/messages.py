@@ -11,7 +11,7 @@ from pydantic import ConfigDict, Field, ValidationError
 from service.api.errors import ErrorCode, ServiceError
 from service.api.schemas import ModelSelection
 from service.core.errors import InvalidPoses
-from service.core.frames import PoseFormat, shape_text
+from service.core.frames import shape_text
 
 MESSAGE_TYPES = ("hello", "pose", "bye")
 
@@ -25,10 +25,6 @@ class Hello(ModelSelection):
     every: int = Field(1, ge=1, le=1000, description="predict every n-th pose")
     encoding: Literal["json", "f32"] = Field("json", description="'f32': binary poses and predictions")
     api_key: str | None = None
-
-    @property
-    def pose_format(self) -> PoseFormat:
-        return PoseFormat(units=self.units, layout=self.layout, frame=self.frame, output=self.output)
 
 
 def parse_hello(body: dict) -> Hello:
