@@ -59,9 +59,14 @@ def save_weights(checkpoint: Path, out: Path, half: bool = False) -> Path:
     schedule or RNG state): what the repository keeps of a shipped network, for fine-tuning. `half` stores
     them in float16 (half the bytes; forecasts move by about 1e-3 of the poses' scale)."""
     network, state = load_checkpoint(checkpoint)
-    weights = {k: v.half() if half and v.is_floating_point() else v for k, v in network.state_dict().items()}
-    save_atomically({k: state[k] for k in RECORD_KEYS if k in state} | {"model": weights}, out)
+    save_atomically(weights_alone(state, network.state_dict(), half), out)
     return out
+
+
+def weights_alone(state: dict, weights: dict, half: bool) -> dict:
+    """A checkpoint's training record (RECORD_KEYS) with these weights, in float16 where `half`."""
+    return {k: state[k] for k in RECORD_KEYS if k in state} | {
+        "model": {k: v.half() if half and v.is_floating_point() else v for k, v in weights.items()}}
 
 
 def _read(path: Path) -> tuple[MGCN, dict]:
@@ -191,11 +196,8 @@ def split_checkpoint(path: Path, folder: Path, part_bytes: int = PART_BYTES) -> 
     """A checkpoint's evaluation weights in float16, in parts of at most 15 MiB, for transfers that limit file size
     (`paper` is 89 MB in float32); join_checkpoint puts them together again."""
     state = torch.load(path, map_location="cpu", weights_only=False)
-    slim = {k: state[k] for k in ("config", "dataset", "preset", "epoch", "seconds", "precision", "hardware", "args",
-                                  "val_mpjpe_mm") if k in state}
-    slim["model"] = {k: v.half() if v.is_floating_point() else v for k, v in state["model"].items()}
     buffer = io.BytesIO()
-    torch.save(slim, buffer)
+    torch.save(weights_alone(state, state["model"], half=True), buffer)
     data = buffer.getvalue()
     folder.mkdir(parents=True, exist_ok=True)
     parts = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import copy
 import hashlib
+import io
 import json
 import platform
 from pathlib import Path
@@ -174,11 +175,12 @@ LOG_TAIL_LINES = 3
 def weights_record(checkpoint: Path) -> dict:
     """Which weights a card's network is: the file, its sha256 and precision, and the last lines of the run's log."""
     log = checkpoint.with_name("log.jsonl")
-    weights = torch.load(checkpoint, map_location="cpu", weights_only=False)["model"].values()
+    data = checkpoint.read_bytes()  # read once: hashed, and loaded for the weights' precision
+    weights = torch.load(io.BytesIO(data), map_location="cpu", weights_only=False)["model"].values()
     precision = "float16" if any(w.dtype == torch.float16 for w in weights) else "float32"
     tail = [json.loads(line) for line in log.read_text().splitlines()[-LOG_TAIL_LINES:]] if log.is_file() else []
-    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
-    return {"file": str(checkpoint), "sha256": digest, "precision": precision, "log_tail": tail}
+    return {"file": str(checkpoint), "sha256": hashlib.sha256(data).hexdigest(), "precision": precision,
+            "log_tail": tail}
 
 
 def _earlier_record(checkpoint: str) -> dict:
