@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from bench.load import Deployment, add_server_env_flag, server_env
 from bench.records import RESULTS, command_line, write_json
+from service.core.online import OnlineRadii
 from service.runtime.registry import ModelRegistry
 from service.settings import Settings
 
@@ -48,14 +49,26 @@ def median_ms(call, repeats: int, what: str, pause_s: float = 0.0) -> float:
     return statistics.median(times)
 
 
-def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float]:
+def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float, float]:
     """(the onnxruntime call at batch 1 back to back, the same paced like the stream, the radii of one window
-    at coverage 0.9), p50 ms."""
+    at coverage 0.9, a stream's online radii update for one pose and its prediction), p50 ms."""
     model = ModelRegistry.load(Settings()).models[model_name]
-    radii = model.card.calibration
+    radii, horizon, joints = model.card.calibration, model.card.horizon, model.card.joints
+    frames = model.predict(window[None])[0, :horizon].reshape(horizon, joints, 3)
+    static = radii.radii(window[None], 0.9, horizon)[0]
+    online, count = OnlineRadii(0.9, horizon, joints), 0
+
+    def update() -> None:  # what a stream adds per pose: score the held predictions, correct the new radii
+        nonlocal count
+        count += 1
+        online.observe(frames[count % horizon][None], count)
+        online.issue(frames, static, count)
+    for _ in range(2 * horizon):
+        update()
     return (median_ms(lambda: model.predict(window[None]), repeats, "bare call"),
             median_ms(lambda: model.predict(window[None]), repeats, "paced bare call", 1 / PACE_PER_S),
-            median_ms(lambda: radii.radii(window[None], 0.9, model.card.horizon), repeats, "radii"))
+            median_ms(lambda: radii.radii(window[None], 0.9, horizon), repeats, "radii"),
+            median_ms(update, repeats, "online radii"))
 
 
 def http_ms(base: str, model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float, float]:
@@ -111,9 +124,9 @@ def main() -> None:
         stream = asyncio.run(stream_ms(port, args.model, window, args.requests))
     finally:
         deployment.stop()
-    bare, paced, radii = bare_call_ms(args.model, window, args.requests)
+    bare, paced, radii, online = bare_call_ms(args.model, window, args.requests)
     result = {"model": args.model, "server_env": extra_env, "bare_call_ms": bare, "paced_bare_call_ms": paced,
-              "radii_ms": radii,
+              "radii_ms": radii, "online_radii_ms": online,
               "http_round_trip_ms": http_round_trip, "http_server_reported_ms": http_reported,
               "server_overhead_ms": http_reported - bare, "http_server_model_call_ms": server_call,
               "server_overhead_over_own_call_ms": beside_call, "stream_round_trip_ms": stream,
@@ -126,7 +139,8 @@ def main() -> None:
           f"| HTTP predict, latency the server reports minus its own model call | {beside_call:.3f} |\n"
           f"| websocket stream (binary), round trip | "
           f"{stream:.3f} (over the paced call {stream - paced:.3f}) |\n"
-          f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |")
+          f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |\n"
+          f"| online radii: one pose scored, one prediction's radii corrected | {online:.3f} |")
     write_json(args.json, result)
 
 

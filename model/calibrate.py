@@ -1,7 +1,9 @@
-"""mgcn-calibrate: (re)calibrate an exported model's uncertainty radii on the validation split, in its card.
+"""mgcn-calibrate: (re)calibrate an exported model's uncertainty radii, in its card.
 
-mgcn-export calibrates every model it writes; this command does it for a model exported before that, or
-again on other data, with onnxruntime (no checkpoint needed).
+Without --held-out the radii come from the model's own validation split (as mgcn-export does). With it they
+come from people the model never trained on, pooled: its validation split where it did not train on it, and for
+each GROUP=PREDICTOR the windows of that group (a subject) predicted by a model of the same recipe that never
+trained on it (leave-one-subject-out runs), so the radii hold across people rather than for one.
 """
 
 from __future__ import annotations
@@ -10,15 +12,53 @@ import argparse
 import json
 from pathlib import Path
 
-from model.calibration import calibrate_predictor, calibrate_world
-from model.data import default_data_root, get_dataset, load_split
+from model.calibration import CALIBRATION_STRIDE, calibrate_predictors, calibrate_world
+from model.data import default_data_root, get_dataset, load_sequences, load_split
+from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
-from model.export import attach_card
+from model.export import attach_card, training_data
+
+
+def trained_folders(path: Path) -> list[str]:
+    """The folders (Human3.6M: subjects) a model or checkpoint trained on, from its card or its run's arguments."""
+    if path.suffix == ".onnx":
+        return list(json.loads(path.with_suffix(".json").read_text())["training"]["data"]["folders"])
+    from model.checkpoint import load_checkpoint
+
+    return training_data(load_checkpoint(path)[1])["folders"]
+
+
+def group_sequences(spec: DatasetSpec, group: str, root: Path | None = None,
+                    representation: Representation = "positions") -> list[Sequence]:
+    """A group's recordings: "val" (the validation split), FOLDER:ACTION (CMU's test:walking) or FOLDER (S1)."""
+    if group == "val":
+        return load_split(spec, "val", root, representation=representation)
+    folder, _, action = group.partition(":")
+    return load_sequences(spec, [folder], root, actions=[action] if action else None, representation=representation)
+
+
+def trained_on(spec: DatasetSpec, group: str, sequences: list[Sequence], trained: list[str]) -> bool:
+    """Whether a model that trained on these folders saw the group; the validation split's files held out of
+    the training folders (CMU) it never saw."""
+    if group == "val" and "val" in spec.holdout_from.values():
+        return False
+    return bool({s.folder for s in sequences} & set(trained))
+
+
+def held_out_pair(text: str) -> tuple[str, Path]:
+    group, _, predictor = text.partition("=")
+    if not group or not predictor:
+        raise argparse.ArgumentTypeError(f"{text!r} is not GROUP=PREDICTOR, e.g. S1=runs/loso-S1/best.pt")
+    return group, Path(predictor)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="mgcn-calibrate", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="mgcn-calibrate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("model", type=Path, help="an exported .onnx (its card is rewritten in place)")
+    parser.add_argument("--held-out", type=held_out_pair, nargs="+", default=[], metavar="GROUP=PREDICTOR",
+                        help="recordings (a subject S1, FOLDER:ACTION, or val) and a model (.onnx or .pt) of the "
+                             "same recipe that never trained on them")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
     predict, about = load_predictor(args.model)
@@ -28,9 +68,33 @@ def main(argv: list[str] | None = None) -> None:
     card = json.loads(args.model.with_suffix(".json").read_text())
     spec = get_dataset(about["dataset"])
     root = args.data_root or default_data_root()
-    card["calibration"] = calibrate_predictor(predict, spec, load_split(spec, "val", root), about["horizon"])
-    card["calibration"]["world"] = calibrate_world(predict, card, load_split(spec, "val", root,
-                                                                            representation="world"), about["horizon"])
+    pairs = [(group, path) for group, path in args.held_out]
+    own = load_split(spec, "val", root)
+    if not trained_on(spec, "val", own, card["training"]["data"]["folders"]) and "val" not in dict(pairs):
+        pairs.insert(0, ("val", args.model))
+    parts, sources = [], {}
+    for group, path in pairs:
+        other, other_about = (predict, about) if path == args.model else load_predictor(path)
+        if (other_about["dataset"], other_about["horizon"]) != (about["dataset"], about["horizon"]):
+            parser.error(f"{path} predicts {other_about['dataset']} {other_about['horizon']} frames, not "
+                         f"{about['dataset']} {about['horizon']}")
+        sequences = group_sequences(spec, group, root)
+        folders = trained_folders(path)
+        if trained_on(spec, group, sequences, folders):
+            parser.error(f"{path} trained on {group}: its errors there say nothing about a new person")
+        parts.append((other, sequences, group_sequences(spec, group, root, "world")))
+        sources[group] = f"{path} (trained on {' '.join(folders)})"
+    if not parts:
+        parser.error(f"{args.model.name} trained on its validation split: name --held-out groups and models")
+    described = None
+    if args.held_out:
+        described = (f"{spec.name} {', '.join(sources)}, each predicted by a model that never trained on it, "
+                     f"a window every {CALIBRATION_STRIDE} frames")
+    card["calibration"] = calibrate_predictors([(p, s) for p, s, _ in parts], spec, about["horizon"],
+                                               described=described)
+    card["calibration"]["world"] = calibrate_world([(p, w) for p, _, w in parts], card, about["horizon"])
+    if args.held_out:
+        card["calibration"]["predicted_by"] = sources
     attach_card(args.model, card)
     calibration = card["calibration"]
     print(f"{args.model.name}: calibrated on {calibration['calibrated_on']} ({calibration['windows']} windows), "

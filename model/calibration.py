@@ -139,15 +139,30 @@ def calibration_card(errors: np.ndarray, observed: np.ndarray, calibrated_on: st
     }
 
 
+Part = tuple[Callable[[np.ndarray], np.ndarray], list]  # a predictor and sequences it never trained on
+
+
+def calibrate_predictors(parts: list[Part], spec, horizon: int, stride: int = CALIBRATION_STRIDE,
+                         described: str | None = None) -> dict:
+    """The card's calibration entry from every part's windows pooled: each part a predictor and sequences
+    it never trained on (the model on its validation split; models of its recipe on the subjects it trained on,
+    each left out of one of them), so the radii hold for people the scores came from and, as they are
+    exchangeable, for a new one."""
+    used = list(spec.skeleton.used_joints)
+    measured = [errors_and_observed(predict, np.concatenate(list(windows_of(sequences, horizon, stride, used)
+                                                                 .values())), horizon)
+                for predict, sequences in parts]
+    folders = ",".join(sorted({s.folder for _, sequences in parts for s in sequences}))
+    held_out = " (held-out files)" if "val" in spec.holdout_from.values() else ""
+    calibrated_on = described or f"{spec.name} {folders}{held_out}, a window every {stride} frames"
+    return calibration_card(np.concatenate([e for e, _ in measured]), np.concatenate([o for _, o in measured]),
+                            calibrated_on)
+
+
 def calibrate_predictor(predict: Callable[[np.ndarray], np.ndarray], spec, sequences: list, horizon: int,
                         stride: int = CALIBRATION_STRIDE) -> dict:
     """The card's calibration entry for a predictor, from windows of the validation sequences."""
-    used = list(spec.skeleton.used_joints)
-    windows = np.concatenate(list(windows_of(sequences, horizon, stride, used).values()))
-    errors, observed = errors_and_observed(predict, windows, horizon)
-    folders = ",".join(sorted({s.folder for s in sequences}))
-    held_out = " (held-out files)" if "val" in spec.holdout_from.values() else ""
-    return calibration_card(errors, observed, f"{spec.name} {folders}{held_out}, a window every {stride} frames")
+    return calibrate_predictors([(predict, sequences)], spec, horizon, stride)
 
 
 def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list,
@@ -173,12 +188,13 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
     return measured
 
 
-def calibrate_world(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list, horizon: int,
-                    stride: int = CALIBRATION_STRIDE) -> dict:
-    """The card's world-frame entry: full-tree radii in the world frame, root extrapolation included."""
-    measured = world_errors_and_scales(predict, card, world_sequences, horizon, stride)
-    errors = np.concatenate([e for e, _ in measured.values()])
-    scale = np.concatenate([s for _, s in measured.values()])
+def calibrate_world(parts: list[Part], card: dict, horizon: int, stride: int = CALIBRATION_STRIDE) -> dict:
+    """The card's world-frame entry: full-tree radii in the world frame, root extrapolation included, from
+    every part's world-frame sequences pooled (as calibrate_predictors)."""
+    measured = [m for predict, world in parts for m in world_errors_and_scales(predict, card, world, horizon,
+                                                                               stride).values()]
+    errors = np.concatenate([e for e, _ in measured])
+    scale = np.concatenate([s for _, s in measured])
     strengths = fit_strengths(errors, scale)
     quantiles = adaptive_quantiles(errors, scale, strengths)
     return {

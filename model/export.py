@@ -282,7 +282,7 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")
-        card["calibration"]["world"] = calibrate_world(predict, card, world, horizon)
+        card["calibration"]["world"] = calibrate_world([(predict, world)], card, horizon)
     attach_card(draft, card)
     draft.replace(path)
     draft.with_suffix(".json").replace(path.with_suffix(".json"))

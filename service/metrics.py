@@ -16,6 +16,8 @@ if os.environ.get("PROMETHEUS_MULTIPROC_DIR"):  # the metric files go there from
     Path(os.environ["PROMETHEUS_MULTIPROC_DIR"]).mkdir(parents=True, exist_ok=True)
 
 _LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.04, 0.08, 0.16, 0.5, 1.0)
+_COVERAGE_BUCKETS = (0.5, 0.7, 0.8, 0.85, 0.875, 0.9, 0.925, 0.95, 0.975, 0.99, 1.0)
+REPORTED_MS = (80, 160, 320, 400, 560, 1000)  # the future times the radii's coverage is counted at
 
 
 class ServiceMetrics:
@@ -42,6 +44,15 @@ class ServiceMetrics:
                                      registry=self.registry, multiprocess_mode="max")  # a shared store's count
         self.active_streams = Gauge("mgcn_active_streams", "open websocket streams", registry=self.registry,
                                     multiprocess_mode="livesum")
+        self.radii_scored = Counter("mgcn_radii_scored_total", "predictions whose radii were scored when their true "
+                                    "pose arrived (streams and sessions), by future time", ["model", "ms"],
+                                    registry=self.registry)
+        self.radii_covered = Counter("mgcn_radii_covered_total", "their summed fractions of joints inside the radius: "
+                                     "covered / scored is the observed coverage", ["model", "ms"],
+                                     registry=self.registry)
+        self.stream_coverage = Histogram("mgcn_stream_observed_coverage", "a websocket stream's observed coverage of "
+                                         "its radii when it closed, by future time", ["model", "ms"],
+                                         buckets=_COVERAGE_BUCKETS, registry=self.registry)
         self.shed = Counter("mgcn_shed_total", "requests refused because the queue was full", ["model"],
                             registry=self.registry)
 

@@ -113,7 +113,7 @@ def _session_info(view: SessionView, ttl_s: float) -> dict:
     meta, fmt = view.meta, view.meta.pose_format
     return {"session_id": meta.session_id, "model": meta.model, "horizon": meta.horizon, "buffered": view.buffered,
             "received": view.count, "ttl_s": ttl_s, "units": fmt.units, "layout": fmt.layout, "frame": fmt.frame,
-            "output": fmt.output, "up": fmt.up}
+            "output": fmt.output, "up": fmt.up, "uncertainty": meta.uncertainty, "adapt": meta.adapt}
 
 
 @api.post("/sessions", response_model=SessionCreated, status_code=201)
@@ -121,7 +121,7 @@ async def create_session(body: SessionCreate, engine: EngineDep) -> Response:
     """A sliding window of the latest 10 poses, kept until deleted or idle for ttl_s."""
     fmt = body.pose_format
     model, horizon = engine.resolve(body.model, body.horizon, fmt, body.uncertainty)
-    view = await engine.sessions.create(model.card, horizon, fmt, body.uncertainty)
+    view = await engine.sessions.create(model.card, horizon, fmt, body.uncertainty, body.adapt)
     return json_response({"session_id": view.meta.session_id, "ttl_s": engine.settings.session_ttl_s,
                           "model": model.card.name, "horizon": horizon}, 201)
 
@@ -135,11 +135,22 @@ async def append_poses(session_id: str, body: SessionPoses, engine: EngineDep) -
                            f"at most {engine.settings.max_frames_per_message} poses a message")
     meta = await engine.sessions.meta(session_id)
     model, fmt = engine.registry.resolve(meta.model, meta.horizon), meta.pose_format
-    rows, motion = engine.poses_in(body.poses, fmt, model.card)  # bad poses change nothing: checked before the append
+    poses = engine.client_poses(body.poses)
+    rows, motion = engine.poses_in(poses, fmt, model.card)  # bad poses change nothing: checked before the append
     view = await engine.sessions.append(session_id, rows, motion)
-    if view.window is None:
+    online = view.online or meta.online_radii(model.card)
+    if online is not None:
+        engine.observe(online, poses, view.count, model.card.name)
+    forecast = None
+    if view.window is not None:
+        (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world],
+                                            meta.uncertainty)
+        if online is not None:
+            forecast = engine.adapted(online, forecast, view.count)
+    if online is not None:
+        await engine.sessions.save_online(session_id, online, view.count)
+    if forecast is None:
         return json_response({"buffered": view.buffered, "prediction": None})
-    (forecast,) = await engine.forecast(model, meta.horizon, fmt, view.window[None], [view.world], meta.uncertainty)
     latency_ms = logs.monotonic_ms(started)
     return json_response({"buffered": view.buffered,
                           "prediction": _prediction_body(model, meta.horizon, fmt, latency_ms, **forecast.fields())},

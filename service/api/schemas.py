@@ -47,6 +47,11 @@ class ModelSelection(PoseOptions):
                                       "levels, /v1/models)")
 
 
+class AdaptOption(BaseModel):
+    adapt: bool = Field(True, description="with an uncertainty: correct the radii online from this stream's own "
+                                          "scored predictions (false: the static calibrated radii)")
+
+
 class PredictRequest(ModelSelection):
     poses: Window = Field(..., description=f"the latest {WINDOW_POSES} poses, oldest first, [frames][joints][3]")
 
@@ -75,6 +80,11 @@ class Prediction(_PredictionMeta):
                                                            "positions, with output 'both'")
     radius: list[list[float]] | None = Field(None, description="[horizon][joints], in the request's units: how far "
                                                                "each joint may be off, at the coverage asked")
+    observed_coverage: list[float | None] | None = Field(
+        None, description="sessions with an uncertainty: per future frame, the fraction of joints inside their "
+                          "radius over this session's scored predictions so far (null: none scored yet)")
+    scored: list[int] | None = Field(None, description="sessions with an uncertainty: per future frame, how many "
+                                                       "predictions have been scored")
 
 
 class PredictionBatch(_PredictionMeta):
@@ -85,7 +95,7 @@ class PredictionBatch(_PredictionMeta):
                                                                     "order of predictions, when asked")
 
 
-class SessionCreate(ModelSelection):
+class SessionCreate(ModelSelection, AdaptOption):
     pass
 
 
@@ -118,6 +128,8 @@ class SessionInfo(BaseModel):
     frame: str
     output: str
     up: str
+    uncertainty: float | None = None
+    adapt: bool = True
 
 
 class ModelInfo(BaseModel):

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -10,7 +10,8 @@ from service.core import angles
 from service.core.card import ModelCard
 from service.core.errors import InvalidPoses, UnsupportedUncertainty
 from service.core.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
-from service.metrics import METRICS
+from service.core.online import OnlineRadii
+from service.metrics import METRICS, REPORTED_MS
 from service.runtime.batcher import CallTiming, MicroBatcher
 from service.runtime.registry import LoadedModel, ModelRegistry
 from service.settings import Settings
@@ -25,15 +26,16 @@ class Forecast:
     radius: np.ndarray | None  # (horizon, joints_out), the client's units, when an uncertainty was asked
     positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's output "both"
     timing: CallTiming | None = None  # the window's queue wait and model call in the batcher
+    observed: dict | None = None  # a stream's or session's observed coverage so far (OnlineRadii.report)
 
     def fields(self) -> dict:
-        """frames, and radius or positions where the request asked for them: the answer's JSON fields."""
+        """frames, and radius, positions or observed coverage where there are some: the answer's JSON fields."""
         fields = {"frames": self.frames}
         if self.radius is not None:
             fields["radius"] = self.radius
         if self.positions is not None:
             fields["positions"] = self.positions
-        return fields
+        return fields | (self.observed or {})
 
 
 class Engine:
@@ -51,6 +53,7 @@ class Engine:
         self.streams = MemorySessionStore(settings.max_sessions, settings.session_ttl_s)
         self.sessions: SessionStore = self.streams if settings.session_store == "memory" else RedisSessionStore(
             settings.session_store, settings.max_sessions, settings.session_ttl_s)
+        self._counters: dict[tuple[str, int], list] = {}  # the coverage counters of each model and horizon
 
     def start(self) -> None:
         for batcher in self.batchers.values():
@@ -75,15 +78,54 @@ class Engine:
         return model, horizon or model.card.horizon
 
     @staticmethod
-    def poses_in(poses, fmt: PoseFormat, card: ModelCard) -> tuple[np.ndarray, np.ndarray | None]:
-        """Client poses (nested lists or an array) -> model-frame rows and world motion; bad input changes nothing."""
+    def client_poses(poses) -> np.ndarray:
+        """Client poses (nested lists or an array) as float64, as sent: the truth the online radii score."""
         try:
-            array = np.asarray(poses, dtype=np.float64)
+            return np.asarray(poses, dtype=np.float64)
         except (ValueError, TypeError):
             raise InvalidPoses("poses must be a [frames][joints][3] array of numbers") from None
+
+    @staticmethod
+    def poses_in(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple[np.ndarray, np.ndarray | None]:
+        """client_poses -> model-frame rows and world motion; bad input raises and changes nothing."""
         if card.representation == "expmap":
-            return angles.angles_in(array, fmt, card), None
-        return to_model_frame(array, fmt, card)
+            return angles.angles_in(poses, fmt, card), None
+        return to_model_frame(poses, fmt, card)
+
+    def observe(self, online: OnlineRadii, poses: np.ndarray, count: int, model: str) -> None:
+        """Scores a stream's or session's earlier radii on its newest client poses; counts them in the metrics."""
+        scored, covered = online.scored.copy(), online.covered.copy()
+        online.observe(poses, count)
+        for _, frame, scored_total, covered_total in self._coverage_counters(model, online.horizon):
+            if online.scored[frame] > scored[frame]:
+                scored_total.inc(int(online.scored[frame] - scored[frame]))
+                covered_total.inc(float(online.covered[frame] - covered[frame]))
+
+    @staticmethod
+    def adapted(online: OnlineRadii, forecast: Forecast, count: int) -> Forecast:
+        """The forecast of the window ending at pose `count`, with its online radii and the coverage so far."""
+        if forecast.radius is None:
+            return forecast
+        radius = online.issue(forecast.frames, forecast.radius, count).astype(np.float32)
+        return replace(forecast, radius=radius, observed=online.report())
+
+    def closed(self, online: OnlineRadii, model: str) -> None:
+        """A stream's end: its observed coverage at each reported time goes to the histogram."""
+        observed = online.observed()
+        for ms, frame, _, _ in self._coverage_counters(model, online.horizon):
+            if online.scored[frame]:
+                METRICS.stream_coverage.labels(model=model, ms=str(ms)).observe(float(observed[frame]))
+
+    def _coverage_counters(self, model: str, horizon: int) -> list:
+        """(ms, future frame index, scored counter, covered counter) at the reported times within `horizon`."""
+        key = (model, horizon)
+        if key not in self._counters:
+            fps = self.registry.models[model].card.fps
+            frames = [(ms, round(ms * fps / 1000) - 1) for ms in REPORTED_MS]
+            self._counters[key] = [(ms, frame, METRICS.radii_scored.labels(model=model, ms=str(ms)),
+                                    METRICS.radii_covered.labels(model=model, ms=str(ms)))
+                                   for ms, frame in frames if 0 <= frame < horizon]
+        return self._counters[key]
 
     async def forecast(self, model: LoadedModel, horizon: int, fmt: PoseFormat, windows: np.ndarray,
                        motions: list[np.ndarray | None], uncertainty: float | None = None) -> list[Forecast]:
@@ -122,7 +164,7 @@ class Engine:
         """Whole windows of client poses -> their forecasts in the client's format (one model call)."""
         rows, motions = [], []
         for poses in windows_poses:
-            window, motion = self.poses_in(poses, fmt, model.card)
+            window, motion = self.poses_in(self.client_poses(poses), fmt, model.card)
             if len(window) != model.card.input_frames:
                 raise InvalidPoses(f"a window is exactly {model.card.input_frames} poses, got {len(window)}")
             rows.append(window)

@@ -14,6 +14,7 @@ import numpy as np
 
 from service.core.card import ModelCard
 from service.core.frames import PoseFormat
+from service.core.online import OnlineRadii
 
 WORLD_ROWS = 2  # root xyz + heading of the latest two frames: enough to extrapolate at constant velocity
 
@@ -32,6 +33,13 @@ class SessionMeta:
     pose_format: PoseFormat
     every: int
     uncertainty: float | None = None  # the coverage of the radii its predictions carry, if asked
+    adapt: bool = True  # with an uncertainty: radii corrected online by the session's own scored predictions
+
+    def online_radii(self, card: ModelCard) -> OnlineRadii | None:
+        """A fresh online state for this session's radii, or None where it asks for none."""
+        if self.uncertainty is None:
+            return None
+        return OnlineRadii(self.uncertainty, self.horizon, self.pose_format.joints_in(card), self.adapt)
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,7 @@ class SessionView:
     input_frames: int
     window: np.ndarray | None  # (input_frames, joints*3) float32 once full, else None
     world: np.ndarray | None  # (<=2, 4) latest root xyz + heading, world frame only
+    online: OnlineRadii | None = None  # the radii's online state, when the session asked for an uncertainty
 
     @property
     def buffered(self) -> int:
@@ -53,12 +62,17 @@ class SessionStore(Protocol):
     """HTTP sessions: a sliding window of the latest poses per session id, with TTL expiry and a limit."""
 
     async def create(self, card: ModelCard, horizon: int, pose_format: PoseFormat,
-                     uncertainty: float | None = None) -> SessionView: ...
+                     uncertainty: float | None = None, adapt: bool = True) -> SessionView: ...
 
     async def meta(self, session_id: str) -> SessionMeta: ...
 
     async def append(self, session_id: str, rows: np.ndarray, motion: np.ndarray | None) -> SessionView:
         """Adds (n, nodes) model-frame rows (and their world motion); the window keeps the newest ones."""
+        ...
+
+    async def save_online(self, session_id: str, online: OnlineRadii, count: int) -> bool:
+        """Keeps the online state updated after the append that returned pose count `count`; False (and
+        nothing written) where the session is gone or another append came in between."""
         ...
 
     async def get(self, session_id: str) -> SessionView: ...

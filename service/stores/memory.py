@@ -14,6 +14,7 @@ import numpy as np
 from service.core.card import ModelCard
 from service.core.errors import SessionLimitReached, UnknownSession
 from service.core.frames import PoseFormat
+from service.core.online import OnlineRadii
 from service.stores.base import WORLD_ROWS, SessionMeta, SessionView, new_session_id
 
 
@@ -27,13 +28,16 @@ class Session:
     pose_format: PoseFormat
     every: int = 1
     uncertainty: float | None = None
+    adapt: bool = True
     buffer: np.ndarray = field(init=False)
+    online: OnlineRadii | None = field(init=False, default=None)
     world: np.ndarray | None = field(init=False, default=None)
     count: int = 0
     last_used: float = field(default_factory=time.monotonic)
 
     def __post_init__(self) -> None:
         self.buffer = np.zeros((self.card.input_frames, self.card.nodes), np.float32)
+        self.online = self.meta().online_radii(self.card)
 
     @property
     def buffered(self) -> int:
@@ -54,11 +58,12 @@ class Session:
 
     def meta(self) -> SessionMeta:
         return SessionMeta(self.session_id, self.card.name, self.horizon, self.pose_format, self.every,
-                           self.uncertainty)
+                           self.uncertainty, self.adapt)
 
     def view(self) -> SessionView:
+        """The session's state; its online radii are the live object (updated in place, nothing to save)."""
         return SessionView(self.meta(), self.count, len(self.buffer), self.window(),
-                           None if self.world is None else self.world.copy())
+                           None if self.world is None else self.world.copy(), self.online)
 
 
 class MemorySessionStore:
@@ -73,12 +78,12 @@ class MemorySessionStore:
         return len(self._sessions)
 
     def open(self, card: ModelCard, horizon: int, pose_format: PoseFormat, every: int = 1,
-             uncertainty: float | None = None) -> Session:
+             uncertainty: float | None = None, adapt: bool = True) -> Session:
         """A new session object, for callers in this process (websocket streams)."""
         self.evict_expired()
         if len(self._sessions) >= self.max_sessions:
             raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
-        session = Session(new_session_id(), card, horizon, pose_format, every, uncertainty)
+        session = Session(new_session_id(), card, horizon, pose_format, every, uncertainty, adapt)
         self._sessions[session.session_id] = session
         return session
 
@@ -103,8 +108,8 @@ class MemorySessionStore:
 
     # the SessionStore protocol
     async def create(self, card: ModelCard, horizon: int, pose_format: PoseFormat,
-                     uncertainty: float | None = None) -> SessionView:
-        return self.open(card, horizon, pose_format, uncertainty=uncertainty).view()
+                     uncertainty: float | None = None, adapt: bool = True) -> SessionView:
+        return self.open(card, horizon, pose_format, uncertainty=uncertainty, adapt=adapt).view()
 
     async def meta(self, session_id: str) -> SessionMeta:
         return self.require(session_id).meta()
@@ -113,6 +118,13 @@ class MemorySessionStore:
         session = self.require(session_id)
         session.append(rows, motion)
         return session.view()
+
+    async def save_online(self, session_id: str, online: OnlineRadii, count: int) -> bool:
+        session = self._sessions.get(session_id)
+        if session is None or session.count != count:
+            return False
+        session.online = online
+        return True
 
     async def get(self, session_id: str) -> SessionView:
         return self.require(session_id).view()

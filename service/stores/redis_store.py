@@ -1,8 +1,9 @@
-"""HTTP sessions in Redis, shared by every worker and replica: one atomic script per create and per append.
+"""HTTP sessions in Redis, shared by every worker and replica: one atomic script per create, append and save.
 
-Each session is a hash (its options, pose count, window as float32 bytes, world motion as float64 bytes)
-that expires through Redis' own expiry; a sorted set of session ids scored by expiry time enforces the
-session limit across replicas. The library (redis.asyncio) speaks the protocol; scripts run by EVALSHA.
+Each session is a hash (its options, pose count, window as float32 bytes, world motion as float64 bytes,
+the online radii's state as service.core.online writes it) that expires through Redis' own expiry; a sorted
+set of session ids scored by expiry time enforces the session limit across replicas. The library
+(redis.asyncio) speaks the protocol; scripts run by EVALSHA.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from redis.typing import EncodableT
 from service.core.card import ModelCard
 from service.core.errors import SessionLimitReached, SessionStoreUnavailable, UnknownSession
 from service.core.frames import PoseFormat
+from service.core.online import OnlineRadii
 from service.stores.base import WORLD_ROWS, SessionMeta, SessionView, new_session_id
 
 KEY_PREFIX = "mgcn:{sessions}"  # one hash slot: the scripts touch the index and a session together
@@ -31,13 +33,13 @@ if redis.call('ZCARD', KEYS[1]) >= tonumber(ARGV[1]) then return 0 end
 redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[3])
 redis.call('HSET', KEYS[2], 'model', ARGV[4], 'horizon', ARGV[5], 'units', ARGV[6], 'layout', ARGV[7],
            'frame', ARGV[8], 'every', ARGV[9], 'frames', ARGV[10], 'row_bytes', ARGV[11], 'uncertainty', ARGV[12],
-           'output', ARGV[13], 'up', ARGV[14],
-           'count', 0, 'window', '', 'world', '')
+           'output', ARGV[13], 'up', ARGV[14], 'adapt', ARGV[15],
+           'count', 0, 'window', '', 'world', '', 'online', '')
 redis.call('PEXPIRE', KEYS[2], ARGV[2])
 return 1
 """
 APPEND = _NOW_MS + """
-local h = redis.call('HMGET', KEYS[2], 'window', 'world', 'count', 'frames', 'row_bytes')
+local h = redis.call('HMGET', KEYS[2], 'window', 'world', 'count', 'frames', 'row_bytes', 'online')
 if not h[3] then return false end
 local keep = tonumber(h[4]) * tonumber(h[5])
 local window = h[1] .. ARGV[3]
@@ -49,7 +51,13 @@ local count = tonumber(h[3]) + tonumber(ARGV[4])
 redis.call('HSET', KEYS[2], 'window', window, 'world', world, 'count', count)
 redis.call('PEXPIRE', KEYS[2], ARGV[2])
 redis.call('ZADD', KEYS[1], now + tonumber(ARGV[2]), ARGV[1])
-return {window, world, count, h[4]}
+return {window, world, count, h[4], h[6] or ''}
+"""
+SAVE_ONLINE = """
+local count = redis.call('HGET', KEYS[1], 'count')
+if not count or tonumber(count) ~= tonumber(ARGV[1]) then return 0 end
+redis.call('HSET', KEYS[1], 'online', ARGV[2])
+return 1
 """
 COUNT = _NOW_MS + """
 redis.call('ZREMRANGEBYSCORE', KEYS[1], '-inf', now)
@@ -68,6 +76,7 @@ class RedisSessionStore:
         self._create = self.client.register_script(CREATE)
         self._append = self.client.register_script(APPEND)
         self._count = self.client.register_script(COUNT)
+        self._save_online = self.client.register_script(SAVE_ONLINE)
         self._index = f"{KEY_PREFIX}:index"
         self._meta: OrderedDict[str, SessionMeta] = OrderedDict()
 
@@ -81,21 +90,22 @@ class RedisSessionStore:
             self._meta.popitem(last=False)
 
     async def create(self, card: ModelCard, horizon: int, pose_format: PoseFormat,
-                     uncertainty: float | None = None) -> SessionView:
+                     uncertainty: float | None = None, adapt: bool = True) -> SessionView:
         session_id = new_session_id()
         arguments: list[EncodableT] = [
                      self.max_sessions, self.ttl_ms, session_id, card.name, horizon, pose_format.units,
                      pose_format.layout, pose_format.frame, 1, card.input_frames, 4 * card.nodes,
-                     "" if uncertainty is None else repr(uncertainty), pose_format.output, pose_format.up]
+                     "" if uncertainty is None else repr(uncertainty), pose_format.output, pose_format.up,
+                     int(adapt)]
         try:
             created = await self._create(keys=[self._index, self._key(session_id)], args=arguments)
         except RedisError as error:
             raise _unavailable(error) from None
         if not created:
             raise SessionLimitReached(f"{self.max_sessions} sessions are open; close one or wait for expiry")
-        meta = SessionMeta(session_id, card.name, horizon, pose_format, 1, uncertainty)
+        meta = SessionMeta(session_id, card.name, horizon, pose_format, 1, uncertainty, adapt)
         self._remember(meta)
-        return SessionView(meta, 0, card.input_frames, None, None)
+        return SessionView(meta, 0, card.input_frames, None, None, meta.online_radii(card))
 
     async def meta(self, session_id: str) -> SessionMeta:
         meta = self._meta.get(session_id)
@@ -116,12 +126,20 @@ class RedisSessionStore:
         if reply is None:
             self._meta.pop(session_id, None)
             raise UnknownSession()
-        window, world_bytes, count, frames = reply
-        return self._view(meta, window, world_bytes, int(count), int(frames))
+        window, world_bytes, count, frames, online = reply
+        return self._view(meta, window, world_bytes, int(count), int(frames), online)
+
+    async def save_online(self, session_id: str, online: OnlineRadii, count: int) -> bool:
+        try:
+            saved = await self._save_online(keys=[self._key(session_id)], args=[count, online.to_bytes()])
+        except RedisError as error:
+            raise _unavailable(error) from None
+        return bool(saved)
 
     async def get(self, session_id: str) -> SessionView:
         meta, fields = await self._fields(session_id)
-        return self._view(meta, fields[b"window"], fields[b"world"], int(fields[b"count"]), int(fields[b"frames"]))
+        return self._view(meta, fields[b"window"], fields[b"world"], int(fields[b"count"]), int(fields[b"frames"]),
+                          fields.get(b"online", b""))
 
     async def delete(self, session_id: str) -> bool:
         self._meta.pop(session_id, None)
@@ -162,11 +180,15 @@ class RedisSessionStore:
                                up=fields.get(b"up", b"y").decode())
         uncertainty = float(fields[b"uncertainty"]) if fields.get(b"uncertainty") else None
         meta = SessionMeta(session_id, fields[b"model"].decode(), int(fields[b"horizon"]), fmt, int(fields[b"every"]),
-                           uncertainty)
+                           uncertainty, fields.get(b"adapt", b"1") == b"1")
         return meta, fields
 
     @staticmethod
-    def _view(meta: SessionMeta, window: bytes, world: bytes, count: int, frames: int) -> SessionView:
+    def _view(meta: SessionMeta, window: bytes, world: bytes, count: int, frames: int, online: bytes) -> SessionView:
+        """A view from the hash's bytes; an online state not yet saved (before the first answer) is None."""
         full = np.frombuffer(window, "<f4").reshape(frames, -1).copy() if count >= frames else None
         motion = np.frombuffer(world, "<f8").reshape(-1, 4).copy() if world else None
-        return SessionView(meta, count, frames, full, motion)
+        state = None
+        if online and meta.uncertainty is not None:
+            state = OnlineRadii.from_bytes(online, meta.uncertainty, meta.adapt)
+        return SessionView(meta, count, frames, full, motion, state)

@@ -10,8 +10,10 @@
 "use strict";
 
 const demoStats = { connected: false, model: null, predictions: 0, latencyMs: null, mpjpeMm: null, drawn: 0, halos: 0,
-                    previewed: false, error: null };
-const COVERAGE = 0.9;  // the halo around each predicted joint holds its true position with this probability
+                    observedCoverage: null, previewed: false, error: null };
+// the halo around each predicted joint holds its true position with this probability; the service corrects the
+// radii online from this stream's own scored predictions and reports how often they held
+const COVERAGE = 0.9;
 window.demoStats = demoStats;
 
 const $ = (id) => document.getElementById(id);
@@ -153,6 +155,7 @@ function play() {
     } else if (message.type === "prediction") {
       latest = { seq: message.seq, frames: message.frames, radius: message.radius || null };
       demoStats.predictions += 1;
+      showCoverage(message);
       demoStats.latencyMs = performance.now() - (sentAt.get(message.seq) || performance.now());
       $("count").textContent = demoStats.predictions;
       $("latency").textContent = demoStats.latencyMs.toFixed(1);
@@ -162,6 +165,15 @@ function play() {
     }
   };
   socket.onclose = (event) => { demoStats.connected = false; if (timer) setStatus("closed " + event.code); };
+}
+
+function showCoverage(message) {
+  // how often this stream's radii held so far, at the horizon drawn (null until one is scored there)
+  if (!message.observed_coverage) return;
+  const k = Math.min(horizonFrames(), message.observed_coverage.length) - 1;
+  const held = message.observed_coverage[k];
+  demoStats.observedCoverage = held;
+  $("held").textContent = held === null ? "–" : `${held.toFixed(3)} of ${message.scored[k]}`;
 }
 
 function meanJointError(a, b) {

@@ -229,6 +229,15 @@ def test_the_client_returns_radii_with_the_frames_when_asked(start_server):
         for encoding in ("f32", "json"):
             last = list(client.stream(window, horizon=10, encoding=encoding, uncertainty=0.9))[-1]
             np.testing.assert_allclose(last.radius, radius, rtol=1e-5)
+            assert np.isnan(last.observed_coverage).all() and last.scored.tolist() == [0] * 10
+            longer = walking_poses(16)
+            answers = list(client.stream(longer, horizon=10, encoding=encoding, uncertainty=0.9, adapt=False,
+                                         fps=25))  # paced: a prediction for every pose
+            last = answers[-1]
+            assert 1 <= last.scored[0] <= 6 and last.scored[-1] == 0  # predictions after poses 10..15, scored so far
+            assert 0 <= last.observed_coverage[0] <= 1 and np.isnan(last.observed_coverage[-1])
+            static = client.predict(longer[-10:], horizon=10, uncertainty=0.9)[1]
+            np.testing.assert_allclose(last.radius, static, rtol=1e-5)  # adapt off: the calibrated radii
         with pytest.raises(InvalidRequest) as refused:
             client.predict(window, horizon=10, uncertainty=0.2)
         assert refused.value.code == "unsupported_uncertainty"

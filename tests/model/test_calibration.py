@@ -53,3 +53,18 @@ def test_calibrating_an_angle_model_is_refused_with_the_reason(angle_models_dir)
     with pytest.raises(SystemExit) as refusal:
         main([str(angle_models_dir / "h36m-fresh-expmap-t10.onnx")])
     assert "expmap model" in str(refusal.value)
+
+
+def test_a_held_out_predictor_that_trained_on_its_subject_is_refused(tmp_path, capsys):
+    from model.calibrate import main
+    from service.settings import BUNDLED_MODELS
+    from tests.conftest import require_data
+
+    require_data("h36m", "S11")
+    for suffix in (".onnx", ".json"):
+        (tmp_path / f"h36m-small-t10{suffix}").write_bytes((BUNDLED_MODELS / f"h36m-small-t10{suffix}").read_bytes())
+    with pytest.raises(SystemExit) as refusal:
+        main([str(tmp_path / "h36m-small-t10.onnx"), "--held-out", f"S1={BUNDLED_MODELS / 'h36m-small-t10.onnx'}"])
+    assert refusal.value.code == 2 and "trained on S1" in capsys.readouterr().err
+    card = (tmp_path / "h36m-small-t10.json").read_text()
+    assert card == (BUNDLED_MODELS / "h36m-small-t10.json").read_text()  # nothing changed

@@ -98,9 +98,11 @@ def test_sessions_and_both_stream_encodings_carry_radii(client):
         for seq, pose in enumerate(POSES):
             ws.send_bytes(struct.pack("<q", seq) + pose.astype("<f4").tobytes())
         message = ws.receive_bytes()
-        assert len(message) == 12 + 4 * (10 * 22 * 3 + 10 * 22)
-        radius = np.frombuffer(message, "<f4", offset=12 + 4 * 660).reshape(10, 22)
-        np.testing.assert_allclose(radius, direct["radius"], rtol=1e-5)
+        assert len(message) == 12 + 4 * (10 * 22 * 3 + 10 * 22) + 4 * 10 + 4 * 10  # + coverage and scored
+        radius = np.frombuffer(message, "<f4", 220, offset=12 + 4 * 660).reshape(10, 22)
+        np.testing.assert_allclose(radius, direct["radius"], rtol=1e-5)  # nothing scored yet: the static radii
+        assert np.isnan(np.frombuffer(message, "<f4", 10, 12 + 4 * 880)).all()
+        assert not np.frombuffer(message, "<u4", 10, 12 + 4 * 890).any()
 
 
 def test_world_frame_radii_cover_the_whole_tree_and_grow_with_root_motion(client, registry):

@@ -31,6 +31,8 @@ class StreamPrediction:
     latency_ms: float  # as the server measured it
     radius: np.ndarray | None = None  # (horizon, joints) when the stream asked for an uncertainty
     positions: np.ndarray | None = None  # (horizon, full_tree_joints, 3): an angle model's, with output "both"
+    observed_coverage: np.ndarray | None = None  # (horizon,) the stream's radii's coverage so far (NaN: none yet)
+    scored: np.ndarray | None = None  # (horizon,) how many of its predictions have been scored per future frame
 
 
 def _options(units, layout, frame, output) -> dict:
@@ -88,8 +90,14 @@ def _checked(response: httpx.Response) -> dict[str, Any]:
     return body
 
 
-def _hello(horizon, model, uncertainty, every, encoding, api_key, options) -> str:
-    body = {"type": "hello", "every": every, "encoding": encoding, **_selection(horizon, model, uncertainty, options)}
+def _with_adapt(selection: dict, adapt: bool) -> dict:
+    """A stream's or session's selection: with an uncertainty, whether its radii adapt online."""
+    return selection | {"adapt": adapt} if "uncertainty" in selection else selection
+
+
+def _hello(horizon, model, uncertainty, adapt, every, encoding, api_key, options) -> str:
+    body = {"type": "hello", "every": every, "encoding": encoding,
+            **_with_adapt(_selection(horizon, model, uncertainty, options), adapt)}
     if api_key:
         body["api_key"] = api_key
     return json.dumps(body)
@@ -101,12 +109,13 @@ def _encode_pose(seq: int, pose: np.ndarray, encoding: str) -> str | bytes:
     return json.dumps({"type": "pose", "seq": seq, "joints": np.asarray(pose, dtype=float).tolist()})
 
 
-Shapes = tuple[list[int], list[int] | None, list[int] | None]
+Shapes = tuple[list[int], list[int] | None, list[int] | None, list[int] | None]
 
 
 def _shapes(ready: dict) -> Shapes:
-    """(frames_shape, positions_shape, radius_shape) from the ready message, in the binary frames' order."""
-    return ready["frames_shape"], ready.get("positions_shape"), ready.get("radius_shape")
+    """(frames_shape, positions_shape, radius_shape, coverage_shape) from the ready message, in the binary
+    frames' order (the coverage is followed by as many uint32 scored counts)."""
+    return ready["frames_shape"], ready.get("positions_shape"), ready.get("radius_shape"), ready.get("coverage_shape")
 
 
 def _decode(message: str | bytes, shapes: Shapes) -> StreamPrediction | None:
@@ -122,14 +131,21 @@ def _decode(message: str | bytes, shapes: Shapes) -> StreamPrediction | None:
             count = 0 if shape is None else int(np.prod(shape))
             optional.append(None if shape is None else values[start:start + count].reshape(shape))
             start += count
-        positions, radius = optional
-        return StreamPrediction(seq, frames, latency_ms, radius, positions)
+        positions, radius, observed = optional
+        scored = None
+        if observed is not None:
+            scored = np.frombuffer(message, "<u4", len(observed), PREDICTION_HEADER.size + 4 * start)
+        return StreamPrediction(seq, frames, latency_ms, radius, positions, observed, scored)
     body = json.loads(message)
     if body.get("type") == "prediction":
         radius, positions = (np.asarray(body[k], dtype=np.float32) if k in body else None
                              for k in ("radius", "positions"))
+        observed = scored = None
+        if "observed_coverage" in body:
+            observed = np.array([np.nan if v is None else v for v in body["observed_coverage"]], np.float32)
+            scored = np.asarray(body["scored"])
         return StreamPrediction(body["seq"], np.asarray(body["frames"], dtype=np.float32), body["latency_ms"], radius,
-                                positions)
+                                positions, observed, scored)
     if body.get("type") == "error":
         raise from_stream_message(body)
     return None
@@ -194,14 +210,18 @@ class MotionClient(_Base[httpx.Client]):
         body = _batch_body(windows, horizon, model, uncertainty, self.options)
         return _with_radius(_checked(self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
-    def session(self, horizon: int = 10, model: str | None = None, uncertainty: float | None = None) -> Session:
-        """A server-side window; with `uncertainty`, its pushes answer (frames, radius)."""
-        body = _checked(self.http.post("/v1/sessions", json=_selection(horizon, model, uncertainty, self.options)))
+    def session(self, horizon: int = 10, model: str | None = None, uncertainty: float | None = None,
+                adapt: bool = True) -> Session:
+        """A server-side window; with `uncertainty`, its pushes answer (frames, radius), the radii corrected
+        online unless `adapt` is False."""
+        selection = _with_adapt(_selection(horizon, model, uncertainty, self.options), adapt)
+        body = _checked(self.http.post("/v1/sessions", json=selection))
         return Session(self, body["session_id"], body["horizon"])
 
     def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None, every: int = 1,
                encoding: str = "f32", fps: float | None = None, reconnect: int = 3,
-               drain_s: float = 2.0, uncertainty: float | None = None) -> Iterator[StreamPrediction]:
+               drain_s: float = 2.0, uncertainty: float | None = None,
+               adapt: bool = True) -> Iterator[StreamPrediction]:
         """Sends poses one by one (paced at `fps` if given) and yields predictions as they arrive.
 
         It ends as soon as the prediction of the last pose that is due one has arrived (waiting at most
@@ -214,7 +234,7 @@ class MotionClient(_Base[httpx.Client]):
         while True:
             try:
                 with sync_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
-                    ws.send(_hello(horizon, model, uncertainty, every, encoding, self.api_key, self.options))
+                    ws.send(_hello(horizon, model, uncertainty, adapt, every, encoding, self.api_key, self.options))
                     shapes = _shapes(_ready(ws.recv(timeout=10)))
                     due = _LastDue(every)  # a new connection is a new session: its count starts again
                     for seq, pose in history[-WINDOW_POSES:]:
@@ -348,18 +368,19 @@ class AsyncMotionClient(_Base[httpx.AsyncClient]):
         return _with_radius(_checked(await self.http.post("/v1/predict/batch", json=body)), "predictions", "radii")
 
     async def session(self, horizon: int = 10, model: str | None = None,
-                      uncertainty: float | None = None) -> AsyncSession:
-        selection = _selection(horizon, model, uncertainty, self.options)
+                      uncertainty: float | None = None, adapt: bool = True) -> AsyncSession:
+        selection = _with_adapt(_selection(horizon, model, uncertainty, self.options), adapt)
         body = _checked(await self.http.post("/v1/sessions", json=selection))
         return AsyncSession(self, body["session_id"], body["horizon"])
 
     async def stream(self, poses: Iterable[np.ndarray], horizon: int = 10, model: str | None = None,
                      every: int = 1, encoding: str = "f32", fps: float | None = None,
-                     drain_s: float = 2.0, uncertainty: float | None = None) -> AsyncIterator[StreamPrediction]:
+                     drain_s: float = 2.0, uncertainty: float | None = None,
+                     adapt: bool = True) -> AsyncIterator[StreamPrediction]:
         """Sends poses (paced at `fps` if given) and yields predictions as they arrive; it ends as soon as the
         prediction of the last pose that is due one has arrived (waiting at most `drain_s` for it)."""
         async with async_connect(self.ws_url, additional_headers=self.headers, max_size=2**24) as ws:
-            await ws.send(_hello(horizon, model, uncertainty, every, encoding, self.api_key, self.options))
+            await ws.send(_hello(horizon, model, uncertainty, adapt, every, encoding, self.api_key, self.options))
             shapes = _shapes(_ready(await asyncio.wait_for(ws.recv(), 10)))
             received: asyncio.Queue = asyncio.Queue()
 

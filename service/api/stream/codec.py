@@ -7,6 +7,7 @@ import struct
 import numpy as np
 
 from service.core.errors import InvalidPoses
+from service.runtime.engine import Forecast
 
 POSE_HEADER = struct.Struct("<q")  # pose: int64 seq, then float32 joints*3
 PREDICTION_HEADER = struct.Struct("<qf")  # prediction: int64 seq, float32 latency_ms, then float32 frames
@@ -17,7 +18,8 @@ def binary_layout(radius: bool, positions: bool) -> dict[str, str]:
     """The ready message's description of the binary frames this stream will get."""
     prediction = "int64 seq, float32 latency_ms, then float32 frames_shape"
     prediction += ", then float32 positions_shape" if positions else ""
-    prediction += ", then float32 radius_shape" if radius else ""
+    prediction += (", then float32 radius_shape, then float32 observed coverage (coverage_shape, NaN: none scored "
+                   "yet), then uint32 scored (coverage_shape)") if radius else ""
     return {"pose": "int64 seq, then float32 pose_shape, little-endian", "prediction": prediction}
 
 
@@ -42,9 +44,11 @@ def decode_pose(data: bytes, joints: int) -> tuple[int, np.ndarray]:
     return seq, np.frombuffer(data, dtype="<f4", offset=POSE_HEADER.size).reshape(1, joints, 3)
 
 
-def encode_prediction(seq: int, latency_ms: float, frames: np.ndarray, radius: np.ndarray | None = None,
-                      positions: np.ndarray | None = None) -> bytes:
-    """Header, frames, an angle model's positions (output 'both'), then the radii when asked."""
-    parts = [PREDICTION_HEADER.pack(seq, latency_ms), frames.astype("<f4").tobytes()]
-    parts += [a.astype("<f4").tobytes() for a in (positions, radius) if a is not None]
+def encode_prediction(seq: int, latency_ms: float, forecast: Forecast) -> bytes:
+    """Header, frames, an angle model's positions (output 'both'), then the radii and their observed coverage."""
+    parts = [PREDICTION_HEADER.pack(seq, latency_ms), forecast.frames.astype("<f4").tobytes()]
+    parts += [a.astype("<f4").tobytes() for a in (forecast.positions, forecast.radius) if a is not None]
+    if forecast.observed is not None:
+        coverage = [np.nan if v is None else v for v in forecast.observed["observed_coverage"]]
+        parts += [np.asarray(coverage, "<f4").tobytes(), np.asarray(forecast.observed["scored"], "<u4").tobytes()]
     return b"".join(parts)

@@ -86,7 +86,7 @@ class StreamConnection:
         self.session: Session | None = None
         self.model: LoadedModel | None = None  # the stream's model, set with its session at hello
         self.binary = False
-        self.pending: tuple[int, np.ndarray, np.ndarray | None, float] | None = None
+        self.pending: tuple[int, int, np.ndarray, np.ndarray | None, float] | None = None  # seq, count, window ...
         self.predicting: asyncio.Task | None = None
         self.closed = asyncio.Event()
         self.send_lock = asyncio.Lock()  # one sender at a time: the send loop, or a closing error
@@ -100,6 +100,8 @@ class StreamConnection:
         finally:
             if self.session is not None:
                 self.engine.streams.close(self.session.session_id)  # a closed stream frees its session at once
+                if self.session.online is not None:
+                    self.engine.closed(self.session.online, self.session.card.name)
             if self.predicting is not None:
                 self.predicting.cancel()
             sender.cancel()
@@ -195,7 +197,7 @@ class StreamConnection:
         hello = parse_hello(body)
         fmt = hello.pose_format
         model, horizon = self.engine.resolve(hello.model, hello.horizon, fmt, hello.uncertainty)
-        self.session = self.engine.streams.open(model.card, horizon, fmt, hello.every, hello.uncertainty)
+        self.session = self.engine.streams.open(model.card, horizon, fmt, hello.every, hello.uncertainty, hello.adapt)
         self.model = model
         self.binary = hello.encoding == "f32"
         card = model.card
@@ -208,7 +210,8 @@ class StreamConnection:
                  "output": fmt.output,
                  "encoding": hello.encoding, "pose_shape": [joints, 3], "frames_shape": frames_shape}
         if hello.uncertainty is not None:
-            ready |= {"uncertainty": hello.uncertainty, "radius_shape": [horizon, joints]}
+            ready |= {"uncertainty": hello.uncertainty, "adapt": hello.adapt, "radius_shape": [horizon, joints],
+                      "coverage_shape": [horizon]}
         if fmt.output == "both":
             ready["positions_shape"] = positions_shape
         if self.binary:
@@ -237,20 +240,23 @@ class StreamConnection:
             await self._control(error_message(failure.code, failure.message, seq))
 
     def _accept(self, session: Session, model: LoadedModel, seq: int, poses) -> None:
+        poses = self.engine.client_poses(poses)
         rows, motion = self.engine.poses_in(poses, session.pose_format, session.card)
         session.append(rows, motion)
+        if session.online is not None:
+            self.engine.observe(session.online, poses, session.count, session.card.name)
         window = session.window()
         if window is None or (session.count - session.card.input_frames) % session.every:
             return
         world = None if session.world is None else session.world.copy()
-        self.pending = (seq, window, world, time.perf_counter())
+        self.pending = (seq, session.count, window, world, time.perf_counter())
         if self.predicting is None or self.predicting.done():
             self.predicting = asyncio.create_task(self._predict_pending(session, model))
 
     async def _predict_pending(self, session: Session, model: LoadedModel) -> None:
         """Predicts the newest due window; windows that arrive meanwhile replace each other."""
         while self.pending is not None:
-            seq, window, world, started = self.pending
+            seq, count, window, world, started = self.pending
             self.pending = None
             try:
                 (forecast,) = await self.engine.forecast(model, session.horizon, session.pose_format,
@@ -263,12 +269,13 @@ class StreamConnection:
                     return
                 self.outbox.put_control(message)
                 continue
+            if session.online is not None:
+                forecast = self.engine.adapted(session.online, forecast, count)
             latency_ms = (time.perf_counter() - started) * 1000
             METRICS.stream_prediction_seconds.labels(model=session.card.name).observe(latency_ms / 1000)
             prediction: bytes | str
             if self.binary:
-                prediction = encode_prediction(seq, latency_ms, forecast.frames, forecast.radius,
-                                               forecast.positions)
+                prediction = encode_prediction(seq, latency_ms, forecast)
             else:
                 body = {"type": "prediction", "seq": seq, **forecast.fields(), "latency_ms": round(latency_ms, 3)}
                 prediction = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()

@@ -9,14 +9,14 @@ import orjson
 from pydantic import ConfigDict, Field, ValidationError
 
 from service.api.errors import ErrorCode, ServiceError
-from service.api.schemas import ModelSelection
+from service.api.schemas import AdaptOption, ModelSelection
 from service.core.errors import InvalidPoses
 from service.core.frames import shape_text
 
 MESSAGE_TYPES = ("hello", "pose", "bye")
 
 
-class Hello(ModelSelection):
+class Hello(ModelSelection, AdaptOption):
     """The first message: which model and horizon, the pose options, how often to predict, the encoding."""
 
     model_config = ConfigDict(extra="forbid", strict=True)  # JSON types as sent: no "10" for 10, no true for 1
