@@ -43,8 +43,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, **env: str):
-    """mgcn-serve as a real process on a free loopback port, once ready: (process, base_url, port).
+def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, host: str = "127.0.0.1",
+                   **env: str):
+    """mgcn-serve as a real process on a free port of `host` (loopback), once ready: (process, base_url, port).
 
     Its log goes to a file: an unread pipe would fill up and block the server mid-test.
     """
@@ -54,9 +55,10 @@ def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, *
     log = tempfile.NamedTemporaryFile(prefix="mgcn-serve-", suffix=".log", delete=False)
     process = subprocess.Popen(
         [sys.executable, "-m", "service.process.cli", "--port", str(port), "--models", str(models_dir)],
-        env={**os.environ, "MGCN_THREADS": "1", **env}, stdout=log, stderr=subprocess.STDOUT, text=True)
+        env={**os.environ, "MGCN_THREADS": "1", "MGCN_HOST": host, **env}, stdout=log, stderr=subprocess.STDOUT,
+        text=True)
     process.log_path = log.name
-    base = f"http://127.0.0.1:{port}"
+    base = f"http://{host}:{port}"
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and process.poll() is None:
         try:
@@ -80,8 +82,8 @@ def start_server():
     """A factory of real server processes, all stopped after the test."""
     processes = []
 
-    def start(models_dir: Path = BUNDLED_MODELS, port: int | None = None, **env: str):
-        started = _start_process(models_dir, port, **env)
+    def start(models_dir: Path = BUNDLED_MODELS, port: int | None = None, host: str = "127.0.0.1", **env: str):
+        started = _start_process(models_dir, port, host, **env)
         processes.append(started[0])
         return started
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -13,7 +14,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.conftest import free_port, stream_then_sigterm, walking_poses
+from service.process.healthcheck import probe_url
+from tests.conftest import free_port, make_settings, stream_then_sigterm, walking_poses
 
 
 @pytest.mark.slow
@@ -68,6 +70,37 @@ def test_ready_is_logged_once_bound_and_a_taken_port_fails_without_it(start_serv
     assert taken.returncode != 0
     output = taken.stdout + taken.stderr
     assert '"message":"ready"' not in output and "address already in use" in output
+
+
+def non_loopback_address() -> str | None:
+    """This machine's address on its default route (no packet is sent), or None where it has none."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect(("192.0.2.1", 9))  # TEST-NET-1: any routable address picks the outgoing interface
+        except OSError:
+            return None
+        address = probe.getsockname()[0]
+    return None if address.startswith("127.") else address
+
+
+def test_the_healthcheck_probes_where_the_server_listens():
+    assert probe_url(make_settings(host="0.0.0.0", port=8000)) == "http://127.0.0.1:8000/healthz"
+    assert probe_url(make_settings(host="::", port=8000)) == "http://[::1]:8000/healthz"
+    assert probe_url(make_settings(host="10.1.2.3", port=9000)) == "http://10.1.2.3:9000/healthz"
+    assert probe_url(make_settings(host="fd00::2", port=9000)) == "http://[fd00::2]:9000/healthz"
+
+
+@pytest.mark.slow
+def test_the_healthcheck_reaches_a_server_bound_to_one_private_address(start_server):
+    address = non_loopback_address()
+    if address is None:
+        pytest.skip("this machine has no non-loopback IPv4 address")
+    _, _, port = start_server(host=address)
+    probe = [sys.executable, "-m", "service.process.healthcheck"]
+    environment = {**os.environ, "MGCN_PORT": str(port)}
+    assert subprocess.run(probe, env={**environment, "MGCN_HOST": address}, timeout=30).returncode == 0
+    missed = subprocess.run(probe, env={**environment, "MGCN_HOST": "127.0.0.1"}, capture_output=True, timeout=30)
+    assert missed.returncode != 0  # not listening on loopback: the old probe would have failed this container
 
 
 @pytest.mark.slow
