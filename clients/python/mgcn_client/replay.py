@@ -16,8 +16,9 @@ from pathlib import Path
 import httpx
 import numpy as np
 
-from mgcn_client.client import MotionClient
+from mgcn_client.client import MotionClient, StreamPrediction
 from mgcn_client.errors import ServiceError
+from mgcn_client.mcap_recording import require_mcap, write_mcap
 
 HORIZONS_MS = (80, 160, 320, 400, 560, 1000)
 
@@ -125,8 +126,13 @@ def _replay(argv: list[str] | None) -> None:
     parser.add_argument("--fast", action="store_true", help="as fast as possible: the server then answers only the "
                                                             "newest window, so only those predictions are scored")
     parser.add_argument("--frames", type=int, help="replay only the first N frames")
+    parser.add_argument("--uncertainty", type=float, help="ask for radii at this coverage, e.g. 0.9")
+    parser.add_argument("--mcap", type=Path, help="also write the observed poses, predictions and radii to this "
+                                                  "MCAP file, as Foxglove scenes (needs the client's mcap extra)")
     parser.add_argument("--api-key")
     args = parser.parse_args(argv)
+    if args.mcap:
+        require_mcap()
 
     with MotionClient(args.url, args.api_key) as client:
         models = {m["name"]: m for m in client.models()}
@@ -139,7 +145,7 @@ def _replay(argv: list[str] | None) -> None:
         recording = load_recording(args.recording, positions, card["dataset"], len(card["skeleton"]["joint_names"]))
         if args.frames:
             recording = recording[:args.frames]
-        predictions: dict[int, np.ndarray] = {}
+        predictions: dict[int, StreamPrediction] = {}
         sent_at: dict[int, float] = {}
         latencies: list[float] = []
 
@@ -150,15 +156,16 @@ def _replay(argv: list[str] | None) -> None:
                     progress(seq, len(recording))
                 yield pose
 
-        started = time.perf_counter()
+        started, start_ns = time.perf_counter(), time.time_ns()
         for prediction in client.stream(timed_poses(), args.horizon, model_name, encoding="f32",
-                                        fps=None if args.fast else card["fps"] * args.speed):
+                                        fps=None if args.fast else card["fps"] * args.speed,
+                                        uncertainty=args.uncertainty):
             latencies.append((time.perf_counter() - sent_at[prediction.seq]) * 1000)
-            predictions[prediction.seq] = prediction.frames
+            predictions[prediction.seq] = prediction
         progress(len(recording), len(recording))
         sys.stderr.write("\n")
     elapsed = time.perf_counter() - started
-    errors = score(recording, predictions, card["fps"])
+    errors = score(recording, {seq: p.frames for seq, p in predictions.items()}, card["fps"])
     expected = max(0, len(recording) - card["input_frames"] + 1)
     print(f"{args.recording.name}: {len(recording)} poses in {elapsed:.1f} s with {model_name}, "
           f"{len(predictions)}/{expected} predictions")
@@ -171,6 +178,9 @@ def _replay(argv: list[str] | None) -> None:
     if latencies:
         p50, p99 = np.percentile(latencies, [50, 99])
         print(f"client-side latency: p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+    if args.mcap:
+        counts = write_mcap(args.mcap, recording, predictions, card["skeleton"]["parents"], card["fps"], start_ns)
+        print(f"wrote {args.mcap}: " + ", ".join(f"{n} {topic}" for topic, n in counts.items()))
 
 
 if __name__ == "__main__":
