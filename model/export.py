@@ -22,6 +22,7 @@ from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, lo
 from model.data.sequences import Representation
 from model.ensemble import EnsembleAveraged
 from model.evaluation import evaluate, scorer
+from model.joined import BLEND_FRAMES, JoinedForecast
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
 from model.mgcn import MGCN, GraphConvLayer, node_layout
@@ -35,7 +36,7 @@ OPSET = 17
 # reaches about 1e-5 of a metre; anything near a millimetre (or 1e-4 rad, the angle models' bound) is a wrong graph
 PARITY_LIMIT = {"positions": 0.05, "expmap": 1e-4}
 MAX_ROTATION_RAD = 2 * np.pi  # the exp-map files hold wrapped axis-angle vectors (norm <= pi)
-Network = MGCN | MirrorAveraged | EnsembleAveraged  # a network, its test-time mirror average, an ensemble
+Network = MGCN | MirrorAveraged | EnsembleAveraged | JoinedForecast  # ... a mirror average, an ensemble, a join
 
 
 def forward_passes(network: Network) -> int:
@@ -44,6 +45,8 @@ def forward_passes(network: Network) -> int:
         return 2 * forward_passes(network.network)
     if isinstance(network, EnsembleAveraged):
         return sum(forward_passes(member) for member in network.networks)
+    if isinstance(network, JoinedForecast):
+        return forward_passes(network.short) + forward_passes(network.long)
     return 1
 
 
@@ -245,9 +248,19 @@ def _member(checkpoint: Path, state: dict) -> dict:
 
 def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, data_root: Path | None = None,
                       preset: str | None = None, mirror_average: bool = False,
-                      members: list[Path] | tuple[Path, ...] = ()) -> Path:
-    """`members`: further checkpoints whose mean forecast with `checkpoint`'s is exported (an ensemble)."""
+                      members: list[Path] | tuple[Path, ...] = (), first: Path | None = None) -> Path:
+    """`members`: further checkpoints whose mean forecast with `checkpoint`'s is exported (an ensemble);
+    `first`: a shorter-horizon checkpoint whose frames open `checkpoint`'s forecast (a joined forecast)."""
     network, state = load_checkpoint(checkpoint)
+    joined = None
+    if first is not None:
+        if members or mirror_average:
+            raise ValueError("a joined forecast is of two plain networks: no ensemble members, no mirror average")
+        short, short_state = load_checkpoint(first)
+        if short_state["dataset"] != state["dataset"]:
+            raise ValueError(f"{first} was trained on {short_state['dataset']}, {checkpoint} on {state['dataset']}")
+        network = JoinedForecast(short, network)
+        joined = {"first_frames": _member(first, short_state), "blend_frames": BLEND_FRAMES}
     ensemble = []
     if members:
         loaded = [load_checkpoint(path) for path in members]
@@ -278,6 +291,8 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     card["training"]["weights"] = weights_record(checkpoint)
     if ensemble:
         card["ensemble"] = ensemble
+    if joined:
+        card["joined"] = joined
     if sequences is not None and representation == "positions":  # radii for "uncertainty": split conformal
         predict, horizon = torch_predictor(network, torch.device("cpu")), network.config.horizon
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
@@ -317,10 +332,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--with", dest="members", type=Path, action="append", default=[], metavar="CHECKPOINT",
                         help="export the mean forecast of the checkpoint and this one (repeatable: an ensemble; "
                              "same dataset, skeleton, representation, frames and horizon)")
+    parser.add_argument("--first", type=Path, metavar="CHECKPOINT",
+                        help="open the forecast with this shorter-horizon checkpoint's frames, the offset at its "
+                             f"last frame fading over {BLEND_FRAMES} more (a joined forecast, two passes)")
     args = parser.parse_args(argv)
     try:
         path = export_checkpoint(args.checkpoint, args.out, args.name, args.data_root, args.preset,
-                                 args.mirror_average, args.members)
+                                 args.mirror_average, args.members, args.first)
     except ValueError as error:
         parser.error(str(error))
     card = json.loads(path.with_suffix(".json").read_text())

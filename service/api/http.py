@@ -52,7 +52,7 @@ def list_models(engine: EngineDep) -> Response:
             "input_frames": card.input_frames,
             "horizons": registry.horizons_of(model),
             "fps": card.fps, "units": card.units, "representation": card.representation,
-            "mirror_average": card.mirror_average, "passes": card.passes,
+            "mirror_average": card.mirror_average, "passes": card.passes, "joined_from": card.joined_from,
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],

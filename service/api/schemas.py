@@ -143,7 +143,10 @@ class ModelInfo(BaseModel):
     mirror_average: bool = Field(False, description="the forecast averaged with the mirrored forecast of the mirrored "
                                                     "poses: more accurate, two passes a window, never a default")
     passes: int = Field(1, description="network passes a window (2 mirror-averaged, one per member of an "
-                                       "ensemble); only one-pass models are defaults")
+                                       "ensemble, one per network of a joined forecast); defaults are one-pass "
+                                       "models or a joined forecast")
+    joined_from: str | None = Field(None, description="a joined forecast: the shorter-horizon network whose frames "
+                                                      "open it (its first 400 ms are that network's)")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")

@@ -69,7 +69,8 @@ class ModelCard:
     representation: str = "positions"  # "positions" (mm) or "expmap" (joint angles, rad)
     angles: CardAngles | None = None  # an expmap model's nodes
     mirror_average: bool = False  # the forecast averaged with the mirrored forecast of the mirrored poses
-    passes: int = 1  # network passes a window (mirror averaging, ensembles): a default is a one-pass model
+    passes: int = 1  # network passes a window (mirror averaging, ensembles): a default is a one-pass model ...
+    joined_from: str | None = None  # ... or a joined forecast: the shorter network whose frames open it
 
     @property
     def joints(self) -> int:
@@ -129,6 +130,7 @@ class ModelCard:
                 angles=CardAngles.from_card(card["angles"]) if card.get("angles") else None,
                 mirror_average=bool(card.get("mirror_average", False)),
                 passes=int(card.get("passes", 2 if card.get("mirror_average") else 1)),
+                joined_from=str(card["joined"]["first_frames"]["checkpoint"]) if card.get("joined") else None,
             )
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None

@@ -55,10 +55,12 @@ class ModelRegistry:
     def __init__(self, models: list[LoadedModel]) -> None:
         self.models = {m.card.name: m for m in models}
         self._defaults: dict[int, LoadedModel] = {}
-        # the default for a horizon: a one-pass Human3.6M position model, what the stream capacity is sized for
-        # (angle models, and mirror-averaged or ensemble ones at several passes a window, are asked for by name)
-        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.passes,
-                                                   m.card.skeleton != "h36m", m.card.name)):
+        # the default for a horizon: a Human3.6M position model, a joined forecast where there is one (a one-second
+        # answer whose first 400 ms are the 10-frame network's, two passes), else one pass a window, what the stream
+        # capacity is sized for (angle models, and mirror-averaged or ensemble ones at several passes a window, are
+        # asked for by name)
+        for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.skeleton != "h36m",
+                                                   m.card.joined_from is None, m.card.passes, m.card.name)):
             self._defaults.setdefault(model.card.horizon, model)
 
     @classmethod

@@ -187,13 +187,14 @@ def test_streams_end_once_the_last_due_prediction_is_in(start_server):
     assert asyncio.run(async_stream())[-1] == 19 and time.perf_counter() - started < drain_s / 2
 
 
-def test_replay_chooses_the_one_pass_position_model_of_the_shortest_serving_horizon(start_server):
+def test_replay_chooses_the_services_default_position_model_of_the_shortest_serving_horizon(start_server):
     _, base, _ = start_server()
     with MotionClient(base) as client:
         models = client.models()
     names = {m["name"] for m in models}
     assert {"h36m-ensemble-t10", "cmu-ensemble-t10", "cmu-ensemble-t25", "h36m-small-expmap-t10"} <= names
     assert default_model(models, "h36m", 10) == "h36m-small-t10"  # not the ensemble, nor the angle model
+    assert default_model(models, "h36m", 25) == "h36m-small-t25-joined"  # the service's own 25-frame default
     assert default_model(models, "cmu", 10) == "cmu-small-t10"
     assert default_model(models, "cmu", 25) == "cmu-small-t25"
     assert default_model(models, "cmu", 50) is None

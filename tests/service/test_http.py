@@ -33,8 +33,18 @@ def test_models_list_every_model_with_its_card(client, registry):
         assert model["passes"] == registry.models[model["name"]].card.passes >= 1
     assert set(body["default_by_horizon"]) >= {"10", "25"}
     passes = {m["name"]: m["passes"] for m in body["models"]}
+    joined = {m["name"]: m["joined_from"] for m in body["models"]}
     assert passes["h36m-ensemble-t10"] == passes["h36m-small-t25-mirrored"] == 2
-    assert all(passes[name] == 1 for name in body["default_by_horizon"].values())
+    assert body["default_by_horizon"] == {"10": "h36m-small-t10", "25": "h36m-small-t25-joined"}
+    assert passes["h36m-small-t25-joined"] == 2 and joined["h36m-small-t25-joined"].endswith("h36m-small-t10.pt")
+
+
+def test_a_one_second_answer_opens_with_the_ten_frame_networks_400_ms(client):
+    """The 25-frame default is a joined forecast: its first 10 frames are what a 10-frame request gets."""
+    ten = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 10}).json()
+    second = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": 25}).json()
+    assert second["model"] == "h36m-small-t25-joined"
+    np.testing.assert_allclose(np.array(second["frames"])[:10], ten["frames"], atol=1e-3)
 
 
 @pytest.mark.parametrize("horizon", [10, 25])

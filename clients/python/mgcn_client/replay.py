@@ -98,11 +98,13 @@ def progress(done: int, total: int) -> None:
 
 
 def default_model(models: list[dict], dataset: str, horizon: int) -> str | None:
-    """The model the service would choose for this dataset: one pass a window (not an ensemble or a mirrored
-    model), positions, and the shortest own horizon that serves `horizon`; None if there is none."""
+    """The model the service would choose for this dataset: positions, the shortest own horizon that serves
+    `horizon`, a joined forecast where there is one, else one pass a window (not an ensemble or a mirrored
+    model); None if there is none."""
     candidates = [m for m in models if m["dataset"] == dataset and horizon in m["horizons"]
                   and m["representation"] == "positions"]
-    chosen = min(candidates, key=lambda m: (m["passes"], max(m["horizons"]), m["name"]), default=None)
+    chosen = min(candidates, key=lambda m: (max(m["horizons"]), m.get("joined_from") is None, m["passes"],
+                                            m["name"]), default=None)
     return chosen["name"] if chosen else None
 
 
