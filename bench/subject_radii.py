@@ -17,7 +17,8 @@ and level: the coverage (fraction of joints inside their radius) and mean radius
   its own radii corrected, as a card calibrated on that group serves them);
 - "own": calibrated on this subject itself (in-sample): the mean radius a static calibration needs for this person,
   the sharpness to compare the others with.
-Static numbers use a window every 5 frames; online ones every window. Results: bench/results/subject_radii.json.
+Static numbers use a window every 5 frames; online ones every window. Results: bench/results/subject_radii.json,
+keyed by the first group's model (a run replaces its key's last run).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bench.records import RESULTS, command_line, write_json
+from bench.records import RESULTS, command_line, update_key
 from model.calibrate import group_sequences, held_out_pair
 from model.calibration import CALIBRATION_STRIDE, calibration_card, joint_errors
 from model.data import get_dataset
@@ -165,7 +166,7 @@ def main() -> None:
     args = parser.parse_args()
     result = study(args.held_out, args.warm_up)
     print(markdown(result))
-    write_json(args.json, result)
+    update_key(args.json, Path(args.held_out[0][1]).stem, result)
 
 
 if __name__ == "__main__":

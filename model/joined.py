@@ -10,7 +10,7 @@ BLEND_FRAMES = 10  # frames over which the short network's last offset fades int
 
 
 class JoinedForecast(nn.Module):
-    """Why: on S11 the 10-frame network beats the 25-frame one over the first 10 frames by 0.3-2.2 mm, so a
+    """Why: on S11 the 10-frame network beats the 25-frame one over the first 10 frames by 0.5-2.0 mm, so a
     one-second request gets them; the offset between the two at the short network's last frame decays linearly
     over BLEND_FRAMES more frames, so the answer has no jump. Two passes a window."""
 
