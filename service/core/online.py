@@ -8,7 +8,7 @@ need at most 10 times the calibrated ones, each frame's long-run miss rate goes 
 shrinking as (theta's range + rate) / (rate * n) over n scored predictions. Joints whose calibrated radius is 0
 (fixed in the model frame) are not scored.
 
-The state is bounded: the last `horizon` predictions and poses, and three numbers a frame.
+The state is bounded: the last `horizon` predictions and poses, and a few numbers a frame.
 """
 
 from __future__ import annotations
@@ -20,8 +20,9 @@ import numpy as np
 
 ADAPT_RATE = 0.05  # theta's step per scored prediction: about 50 poses to double a radius that misses often
 MAX_LOG_SCALE = math.log(10.0)  # radii stay within 1/10 and 10 times the calibrated ones
+# to_bytes' order and little-endian types
 _STATE = (("log_scale", "<f8"), ("scored", "<i8"), ("covered", "<f8"), ("due_for", "<i8"), ("due_frames", "<f4"),
-          ("due_radius", "<f4"), ("seen_at", "<i8"), ("poses", "<f4"))  # to_bytes order and little-endian types
+          ("due_limit", "<f4"), ("due_joints", "<i8"), ("seen_at", "<i8"), ("poses", "<f4"))
 
 
 @dataclass
@@ -42,49 +43,55 @@ class OnlineRadii:
         # what each coming pose will be compared with, slot = pose number % horizon, column = future frame - 1:
         self.due_for = np.full((h, h), -1, np.int64)  # the pose number a prediction's frame is for (-1: none)
         self.due_frames = np.zeros((h, h, j, 3), np.float32)
-        self.due_radius = np.zeros((h, h, j), np.float32)  # the radii that frame was sent with
+        self.due_limit = np.full((h, h, j), -1.0, np.float32)  # the radii it was sent with, squared (-1: radius 0)
+        self.due_joints = np.zeros((h, h), np.int64)  # how many of them are scored (radius > 0)
         self.seen_at = np.full(h, -1, np.int64)  # the latest poses' numbers, slot = pose number % horizon
         self.poses = np.zeros((h, j, 3), np.float32)  # ... and the poses
+        self._frame = np.arange(h)
 
     def observe(self, poses: np.ndarray, count: int) -> None:
         """The newest (n, joints, 3) poses, numbered count - n + 1 .. count, in the predictions' units and
         layout: scores the held predictions' frames for them, then keeps them for predictions still to come."""
         poses = np.asarray(poses, np.float32)
         first = count - len(poses) + 1
-        numbers = np.arange(first, min(count, first + self.horizon - 1) + 1)  # held predictions end by then
-        slots = numbers % self.horizon
-        due = self.due_for[slots] == numbers[:, None]  # (poses, frames): a held prediction's frame is for it
-        if due.any():
-            difference = self.due_frames[slots] - poses[:len(numbers), None]
-            radius = self.due_radius[slots]
-            predicted = radius > 0  # joints fixed in the model frame (radius 0) are not scored
-            inside = ((difference * difference).sum(axis=-1) <= radius * radius) & predicted
-            joints = predicted.sum(axis=-1)
-            scored = due & (joints > 0)
-            covered = np.where(scored, inside.sum(axis=-1) / np.maximum(joints, 1), 0.0)
-            self.scored += scored.sum(axis=0)
-            self.covered += covered.sum(axis=0)
-            if self.adapt:
-                step = self.rate * (self.coverage * scored.sum(axis=0) - covered.sum(axis=0))
-                self.log_scale = np.minimum(np.maximum(self.log_scale + step, -MAX_LOG_SCALE), MAX_LOG_SCALE)
-        self.due_for[slots] = -1
-        latest = np.arange(max(first, count - self.horizon + 1), count + 1)
-        self.seen_at[latest % self.horizon] = latest
-        self.poses[latest % self.horizon] = poses[len(poses) - len(latest):]
+        for number in range(first, min(count, first + self.horizon - 1) + 1):  # held predictions end by then
+            self._score(number, poses[number - first])
+        for number in range(max(first, count - self.horizon + 1), count + 1):
+            self.seen_at[number % self.horizon] = number
+            self.poses[number % self.horizon] = poses[number - first]
 
     def issue(self, frames: np.ndarray, radius: np.ndarray, count: int) -> np.ndarray:
         """A prediction made after pose `count`: (horizon, joints, 3) frames and their (horizon, joints)
         calibrated radii -> the radii to send (corrected where adapt is on); held until its truth arrives."""
         sent = radius * np.exp(self.log_scale)[:, None] if self.adapt else np.asarray(radius, np.float64)
-        frame = np.arange(self.horizon)
-        target = count + 1 + frame
-        self.due_for[target % self.horizon, frame] = target
-        self.due_frames[target % self.horizon, frame] = frames
-        self.due_radius[target % self.horizon, frame] = sent
-        early = self.seen_at > count  # poses that came while the prediction was being made (a stream's next pose)
-        if early.any():
-            self.observe(self.poses[early][np.argsort(self.seen_at[early])], int(self.seen_at.max()))
+        target = count + 1 + self._frame
+        rows = target % self.horizon
+        self.due_for[rows, self._frame] = target
+        self.due_frames[rows, self._frame] = frames
+        self.due_limit[rows, self._frame] = np.where(sent > 0, sent * sent, -1.0)
+        self.due_joints[rows, self._frame] = np.count_nonzero(sent > 0, axis=1)
+        if self.seen_at.max() > count:  # poses that came while the prediction was being made (a stream's next)
+            for number in sorted(int(n) for n in self.seen_at if n > count):
+                self._score(number, self.poses[number % self.horizon])
         return sent
+
+    def _score(self, number: int, truth: np.ndarray) -> None:
+        """Pose `number`, (joints, 3), against every held prediction's frame for it; then lets go of them."""
+        slot = number % self.horizon
+        due = self.due_for[slot] == number  # (frames,): which held predictions have a frame for this pose
+        self.due_for[slot] = -1
+        if not due.any():
+            return
+        difference = self.due_frames[slot] - truth
+        inside = np.count_nonzero(np.einsum("hjc,hjc->hj", difference, difference) <= self.due_limit[slot], axis=1)
+        joints = self.due_joints[slot]
+        scored = due & (joints > 0)  # a frame of joints fixed in the model frame (radius 0) says nothing
+        covered = scored * inside / np.maximum(joints, 1)
+        self.scored += scored
+        self.covered += covered
+        if self.adapt:
+            step = self.rate * (self.coverage * scored - covered)
+            self.log_scale = np.minimum(np.maximum(self.log_scale + step, -MAX_LOG_SCALE), MAX_LOG_SCALE)
 
     def observed(self) -> np.ndarray:
         """(horizon,) the fraction of scored joints inside their radius so far, per future frame (NaN: none yet)."""

@@ -73,7 +73,8 @@ def test_state_is_bounded_and_survives_its_bytes():
     assert len(online.to_bytes()) == size
     np.testing.assert_allclose(online.log_scale, MAX_LOG_SCALE)  # radii at most 10 times the calibrated ones
     copy = OnlineRadii.from_bytes(online.to_bytes(), 0.9, True)
-    for name in ("log_scale", "scored", "covered", "due_for", "due_frames", "due_radius", "seen_at", "poses"):
+    for name in ("log_scale", "scored", "covered", "due_for", "due_frames", "due_limit", "due_joints", "seen_at",
+                 "poses"):
         np.testing.assert_array_equal(getattr(copy, name), getattr(online, name))
     with pytest.raises(ValueError, match="not an online radii state"):
         OnlineRadii.from_bytes(online.to_bytes()[:-4], 0.9, True)
