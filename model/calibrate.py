@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> None:
         if trained_on(spec, group, sequences, folders):
             parser.error(f"{path} trained on {group}: its errors there say nothing about a new person")
         parts.append((other, sequences, group_sequences(spec, group, root, "world")))
-        sources[group] = f"{path} (trained on {' '.join(folders)})"
+        label = f"{','.join(sorted({s.folder for s in sequences}))} (validation split)" if group == "val" else group
+        sources[label] = f"{path} (trained on {' '.join(folders)})"
     if not parts:
         parser.error(f"{args.model.name} trained on its validation split: name --held-out groups and models")
     described = None
