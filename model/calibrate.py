@@ -16,16 +16,7 @@ from model.calibration import CALIBRATION_STRIDE, calibrate_predictors, calibrat
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
-from model.export import attach_card, training_data
-
-
-def trained_folders(path: Path) -> list[str]:
-    """The folders (Human3.6M: subjects) a model or checkpoint trained on, from its card or its run's arguments."""
-    if path.suffix == ".onnx":
-        return list(json.loads(path.with_suffix(".json").read_text())["training"]["data"]["folders"])
-    from model.checkpoint import load_checkpoint
-
-    return training_data(load_checkpoint(path)[1])["folders"]
+from model.export import attach_card
 
 
 def group_sequences(spec: DatasetSpec, group: str, root: Path | None = None,
@@ -78,8 +69,10 @@ def main(argv: list[str] | None = None) -> None:
         if (other_about["dataset"], other_about["horizon"]) != (about["dataset"], about["horizon"]):
             parser.error(f"{path} predicts {other_about['dataset']} {other_about['horizon']} frames, not "
                          f"{about['dataset']} {about['horizon']}")
-        sequences = group_sequences(spec, group, root)
-        folders = trained_folders(path)
+        folders = other_about["trained_on"]
+        if folders is None:
+            parser.error(f"{path}: its card does not say what it trained on (training.data.folders)")
+        sequences = own if group == "val" else group_sequences(spec, group, root)  # the split is read once
         if trained_on(spec, group, sequences, folders):
             parser.error(f"{path} trained on {group}: its errors there say nothing about a new person")
         parts.append((other, sequences, group_sequences(spec, group, root, "world")))

@@ -27,8 +27,9 @@ def metric_labels(skeleton: Skeleton) -> dict[str, str]:
 
 
 def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, dict]:
-    """A checkpoint (.pt) or ONNX model -> (predict, description with horizon and dataset); `threads` bounds an
-    ONNX model's threads (default: onnxruntime's, every core)."""
+    """A checkpoint (.pt) or ONNX model -> (predict, description with horizon, dataset and the folders it trained
+    on, None where a card does not say); `threads` bounds an ONNX model's threads (default: onnxruntime's, every
+    core)."""
     if path.suffix == ".onnx":
         import onnxruntime
 
@@ -40,18 +41,20 @@ def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, d
         def predict(observed: np.ndarray) -> np.ndarray:
             return np.concatenate([session.run(None, {"poses": observed[i:i + 256].astype(np.float32)})[0]
                                    for i in range(0, len(observed), 256)])
+        trained = card.get("training", {}).get("data", {}).get("folders")
         return predict, {"horizon": card["horizon"], "dataset": card["dataset"], "model": card["name"],
-                         "representation": card.get("representation", "positions")}
+                         "representation": card.get("representation", "positions"), "trained_on": trained}
 
     require_training_extras(f"mgcn-eval on a checkpoint ({path.name}; an exported .onnx needs no torch)")
     import torch
 
     from model.checkpoint import load_checkpoint, torch_predictor
+    from model.export import training_data
 
     network, state = load_checkpoint(path)
     return torch_predictor(network, torch.device("cpu")), {
         "horizon": network.config.horizon, "dataset": state["dataset"], "model": str(path),
-        "representation": network.config.representation}
+        "representation": network.config.representation, "trained_on": training_data(state)["folders"]}
 
 
 def ensemble_predictor(paths: list[Path], horizon: int | None = None,
