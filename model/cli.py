@@ -49,5 +49,9 @@ def calibrate() -> None:
     _run("mgcn-calibrate", "model.calibrate", ("onnx",))
 
 
+def keypoints() -> None:
+    _run("mgcn-keypoints", "model.keypoints", ("onnx",))
+
+
 def info() -> None:
     _run("mgcn-info", "model.info", ("torch",))

@@ -23,6 +23,7 @@ from model.data.sequences import Representation
 from model.ensemble import EnsembleAveraged
 from model.evaluation import evaluate, scorer
 from model.joined import BLEND_FRAMES, JoinedForecast
+from model.keypoints import fit_layouts, training_sequences
 from model.kinematics import forward_kinematics
 from model.metrics import FPS
 from model.mgcn import MGCN, GraphConvLayer, node_layout
@@ -298,6 +299,11 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")
         card["calibration"]["world"] = calibrate_world([(predict, world)], card, horizon)
+    if representation == "positions" and spec.skeleton.keypoint_layouts:
+        try:
+            card["skeleton"]["keypoint_layouts"] = fit_layouts(spec.skeleton, training_sequences(card, data_root))
+        except FileNotFoundError:
+            pass  # no training data here: the model serves its own joints and its full tree
     attach_card(draft, card)
     draft.replace(path)
     draft.with_suffix(".json").replace(path.with_suffix(".json"))

@@ -29,6 +29,8 @@ class Skeleton:
     s3_to_s2: tuple[tuple[int, ...], ...]
     values_per_frame: int  # columns of the exp-map text format
     hips: tuple[int, int]  # (a, b): the vector from a to b points along +x in the rest pose
+    # Subsets of the full tree that other tools produce (name -> full-tree joints, in their order)
+    keypoint_layouts: dict[str, tuple[int, ...]] = field(default_factory=dict)
 
     @property
     def num_joints(self) -> int:
@@ -119,6 +121,10 @@ H36M = Skeleton(
     s3_to_s2=((0, 1), (2, 3), (4, 5), (6, 7), (8, 9)),
     values_per_frame=99,
     hips=(1, 6),
+    # the 17 keypoints of 3D pose estimators (VideoPose3D, MotionBERT, MMPose's lifters): hip, right hip, knee,
+    # foot, left hip, knee, foot, spine, thorax, neck/nose, head, left shoulder, elbow, wrist, right shoulder,
+    # elbow, wrist
+    keypoint_layouts={"h36m17": (0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27)},
 )
 
 _CMU_OFFSETS_UNITS = [

@@ -27,7 +27,7 @@ from service.api.schemas import (
     SessionPoses,
 )
 from service.core.errors import UnknownSession
-from service.core.frames import PoseFormat
+from service.core.frames import PoseFormat, layout_joints, layouts_of
 from service.runtime.engine import Engine, Forecast
 from service.runtime.registry import LoadedModel
 from service.stores.base import SessionView
@@ -53,6 +53,8 @@ def list_models(engine: EngineDep) -> Response:
             "horizons": registry.horizons_of(model),
             "fps": card.fps, "units": card.units, "representation": card.representation,
             "mirror_average": card.mirror_average, "passes": card.passes, "joined_from": card.joined_from,
+            "layouts": {layout: layout_joints(card, layout) for layout in layouts_of(card)},
+            "frames": ["model", "world"] if card.representation == "positions" else ["model"],
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],

@@ -24,9 +24,12 @@ class PoseOptions(BaseModel):
                                            "in and out; units apply to the positions of output 'positions'/'both')")
     layout: Layout = Field(
         "model", description="'model': the model's joints in its order; 'h36m32'/'cmu38': a position model's full "
-                             "tree; 'h36m_expmap'/'cmu_expmap': an angle model's whole exp-map row as triplets")
+                             "tree; 'h36m17': the 17 keypoints of 3D pose estimators (the toes and hands the "
+                             "model also sees are filled in); 'h36m_expmap'/'cmu_expmap': an angle model's whole "
+                             "exp-map row as triplets; /v1/models lists each model's layouts and their joints")
     frame: Frame = Field(
-        "model", description="'world': global position and heading present (position models, full-tree layout)")
+        "model", description="'world': global position and heading present (position models; layouts h36m32, "
+                             "cmu38, h36m17)")
     output: Output = Field(
         "native", description="angle models: 'native' exp-maps, 'positions' joint positions by forward kinematics "
                               "(full tree, root-relative) instead, 'both' exp-maps and positions")
@@ -147,6 +150,10 @@ class ModelInfo(BaseModel):
                                        "models or a joined forecast")
     joined_from: str | None = Field(None, description="a joined forecast: the shorter-horizon network whose frames "
                                                       "open it (its first 400 ms are that network's)")
+    layouts: dict[str, list[str]] = Field({}, description="the layouts poses may come in, each with its joints in "
+                                                         "order ('h36m17': the 17 keypoints of 3D pose estimators)")
+    frames: list[str] = Field(["model"], description="frames poses may come in ('world': position models, with a "
+                                                     "layout that has the root and hips)")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")

@@ -6,7 +6,7 @@ Both sides read it: export writes it into the ONNX file's metadata, the service 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +46,53 @@ class CardAngles:
 
 
 @dataclass(frozen=True)
+class KeypointLayout:
+    """A subset of the full tree that other tools produce (the 17 keypoints of 3D pose estimators). A pose in it
+    lacks some of the model's joints (toes, hands); a linear map from the joints it has, fitted on the model's
+    training subjects, fills them in. The forecast of the keypoints hardly depends on the filled-in joints."""
+
+    joints: tuple[int, ...]  # full-tree joints, in the layout's order (the root first, the hips among them)
+    present: tuple[int, ...]  # positions in the model's joints that the layout has ...
+    imputed: tuple[int, ...]  # ... and those it lacks
+    weights: np.ndarray  # (3 * len(present) + 1, 3 * len(imputed)): present coordinates and 1 -> imputed ones
+    bones: tuple[tuple[int, int], ...]  # (child, parent) positions in `joints` that are one bone of the tree
+    bone_mm: np.ndarray  # those bones' lengths in the model's skeleton
+
+    @classmethod
+    def from_card(cls, block: dict, used_joints: tuple[int, ...], parents: tuple[int, ...],
+                  offsets_mm: np.ndarray, hips: tuple[int, int]) -> KeypointLayout:
+        joints = tuple(int(j) for j in block["joints"])
+        imputed_joints = [int(j) for j in block["imputed"]]
+        if sorted({*joints, *imputed_joints} & set(used_joints)) != sorted(used_joints) or \
+                set(imputed_joints) & set(joints):
+            raise ValueError("a keypoint layout's joints and imputed joints must partition the model's joints")
+        if joints[0] != 0 or not set(hips) <= set(joints):
+            raise ValueError("a keypoint layout holds the root, first, and the hips (the world frame needs them)")
+        present = tuple(i for i, j in enumerate(used_joints) if j in joints)
+        weights = np.asarray(block["weights"], np.float64)
+        if weights.shape != (3 * len(present) + 1, 3 * len(imputed_joints)):
+            raise ValueError(f"keypoint weights of shape {weights.shape}")
+        position = {j: i for i, j in enumerate(joints)}
+        bones = tuple((i, position[parents[j]]) for i, j in enumerate(joints)
+                      if parents[j] in position and np.linalg.norm(offsets_mm[j]) > 1.0)
+        return cls(joints, present, tuple(used_joints.index(j) for j in imputed_joints), weights, bones,
+                   np.array([np.linalg.norm(offsets_mm[joints[child]]) for child, _ in bones]))
+
+    def fill(self, rows: np.ndarray) -> None:
+        """(n, model joints, 3) model-frame poses: the imputed joints set from the present ones, in place."""
+        present = rows[:, list(self.present)].reshape(len(rows), -1)
+        filled = np.concatenate([present, np.ones((len(rows), 1))], axis=1) @ self.weights
+        rows[:, list(self.imputed)] = filled.reshape(len(rows), len(self.imputed), 3)
+
+    def bone_ratio(self, poses_mm: np.ndarray) -> float:
+        """Median over frames and bones of a pose's bone lengths over the skeleton's: about 1 for a person in
+        the right units, 1000 for metres sent as millimetres."""
+        children, parents = (list(side) for side in zip(*self.bones))
+        lengths = np.linalg.norm(poses_mm[:, children] - poses_mm[:, parents], axis=-1)
+        return float(np.median(lengths / self.bone_mm))
+
+
+@dataclass(frozen=True)
 class ModelCard:
     name: str
     skeleton: str
@@ -71,6 +118,8 @@ class ModelCard:
     mirror_average: bool = False  # the forecast averaged with the mirrored forecast of the mirrored poses
     passes: int = 1  # network passes a window (mirror averaging, ensembles): a default is a one-pass model ...
     joined_from: str | None = None  # ... or a joined forecast: the shorter network whose frames open it
+    keypoint_layouts: dict[str, KeypointLayout] = field(default_factory=dict)  # position models' other layouts
+    full_tree_names: tuple[str, ...] = ()
 
     @property
     def joints(self) -> int:
@@ -124,6 +173,7 @@ class ModelCard:
                 validation=card.get("validation"),
                 calibration=Calibration.from_card(card["calibration"]) if card.get("calibration") else None,
                 full_tree_parents=tuple(int(p) for p in skeleton["full_tree_parents"]),
+                full_tree_names=tuple(str(n) for n in skeleton.get("full_tree_names", ())),
                 offsets_mm=(np.asarray(skeleton["offsets_mm"], np.float64).reshape(-1, 3)
                             if "offsets_mm" in skeleton else None),
                 representation=str(card.get("representation", "positions")),
@@ -132,6 +182,15 @@ class ModelCard:
                 passes=int(card.get("passes", 2 if card.get("mirror_average") else 1)),
                 joined_from=str(card["joined"]["first_frames"]["checkpoint"]) if card.get("joined") else None,
             )
+            if skeleton.get("keypoint_layouts"):
+                used = result.used_joints
+                if result.representation != "positions":
+                    raise ValueError("keypoint layouts are for position models")
+                layouts = {str(name): KeypointLayout.from_card(block, used, result.full_tree_parents,
+                                                               np.asarray(skeleton["offsets_mm"]).reshape(-1, 3),
+                                                               result.hips)
+                           for name, block in skeleton["keypoint_layouts"].items()}
+                result = replace(result, keypoint_layouts=layouts)
         except (KeyError, TypeError, ValueError) as error:
             raise ModelLoadError(f"{source}: invalid model card: {error}") from None
         consistent = (

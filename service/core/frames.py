@@ -7,16 +7,18 @@ from typing import Literal, cast, get_args
 
 import numpy as np
 
-from service.core.card import ModelCard
+from service.core.card import KeypointLayout, ModelCard
 from service.core.errors import InvalidPoses
 
 Units = Literal["mm", "m"]
-Layout = Literal["model", "h36m32", "cmu38", "h36m_expmap", "cmu_expmap"]
+Layout = Literal["model", "h36m32", "cmu38", "h36m17", "h36m_expmap", "cmu_expmap"]
 Frame = Literal["model", "world"]
 Output = Literal["native", "positions", "both"]
 Up = Literal["y", "z"]  # the world frame's vertical axis: y (Human3.6M, graphics) or z (ROS REP 103)
 FULL_LAYOUTS = {"h36m32": "h36m", "cmu38": "cmu"}  # position models' full trees
 ANGLE_LAYOUTS = {"h36m_expmap": "h36m", "cmu_expmap": "cmu"}  # angle models' whole exp-map rows, as triplets
+# a keypoint layout's poses (pose estimators' output) whose bones are this far from the skeleton's are in other units
+BONE_RATIO_RANGE = (0.4, 2.5)
 MM_PER = {"mm": 1.0, "m": 1000.0}
 MAX_MODEL_FRAME_MM = 1.0e4  # a root-relative joint 10 m away is not a human pose
 MAX_WORLD_MM = 1.0e7
@@ -43,13 +45,12 @@ class PoseFormat:
 
     def check(self, card: ModelCard) -> None:
         angles = card.representation == "expmap"
-        layouts = ANGLE_LAYOUTS if angles else FULL_LAYOUTS
-        if self.layout != "model" and layouts.get(self.layout) != card.skeleton:
+        if self.layout not in layouts_of(card):
             raise InvalidPoses(f"layout {self.layout} does not fit model {card.name} ({card.skeleton} skeleton, "
-                               f"{card.representation}); layouts: {['model', *layouts]}")
+                               f"{card.representation}); layouts: {layouts_of(card)}")
         if self.frame == "world" and (angles or self.layout == "model"):
-            raise InvalidPoses("frame 'world' needs a position model and its full-tree layout (root and hips "
-                               "present), e.g. h36m32")
+            raise InvalidPoses("frame 'world' needs a position model and a layout with the root and hips, e.g. "
+                               "h36m32 or h36m17")
         if self.up != "y" and self.frame != "world":
             raise InvalidPoses("up 'z' is for world-frame poses (frame 'world'); model-frame poses are y-up")
         if self.output == "both" and not angles:
@@ -59,6 +60,8 @@ class PoseFormat:
         """Joints (triplets) of a pose in this layout: answers in angles come in the same layout."""
         if self.layout == "model":
             return card.joints
+        if self.layout in card.keypoint_layouts:
+            return len(card.keypoint_layouts[self.layout].joints)
         return card.expmap.values_per_frame // 3 if self.layout in ANGLE_LAYOUTS else card.full_tree_joints
 
     def frames_units(self, card: ModelCard) -> str:
@@ -70,6 +73,23 @@ class PoseFormat:
         if card.representation != "expmap" or self.output == "native":
             return None
         return [horizon, card.full_tree_joints, 3]
+
+
+def layouts_of(card: ModelCard) -> list[str]:
+    """The layouts a model's poses may come in: its own joints, its full tree, and its keypoint layouts."""
+    whole = ANGLE_LAYOUTS if card.representation == "expmap" else FULL_LAYOUTS
+    return ["model", *(name for name, skeleton in whole.items() if skeleton == card.skeleton),
+            *card.keypoint_layouts]
+
+
+def layout_joints(card: ModelCard, layout: str) -> list[str]:
+    """A layout's joints in their order, by name (an angle layout's first triplet is the root's translation)."""
+    names = list(card.full_tree_names) or [str(j) for j in range(card.full_tree_joints)]
+    if layout == "model":
+        return list(card.joint_names)
+    if layout in card.keypoint_layouts:
+        return [names[j] for j in card.keypoint_layouts[layout].joints]
+    return ["root_translation", *names] if layout in ANGLE_LAYOUTS else names
 
 
 def _rot_y(heading: np.ndarray) -> np.ndarray:
@@ -109,6 +129,12 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
                            f"{fmt.layout}), got {got}shape {shape_text(poses.shape)}")
     mm = poses.astype(np.float64) * MM_PER[fmt.units]
     check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
+    keypoints = card.keypoint_layouts.get(fmt.layout)
+    if keypoints is not None:
+        check_bones(mm, keypoints, fmt.units)
+        full = np.repeat(mm[:, :1], card.full_tree_joints, axis=1)  # joints it lacks at the root, filled in below
+        full[:, list(keypoints.joints)] = mm
+        mm = full
     motion = None
     if fmt.frame == "world":
         if fmt.up == "z":
@@ -122,7 +148,20 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
         check_values(mm, MAX_MODEL_FRAME_MM)
     if fmt.layout != "model":
         mm = mm[:, list(card.used_joints)]
+    if keypoints is not None:
+        keypoints.fill(mm)
     return mm.reshape(len(mm), -1).astype(np.float32), motion
+
+
+def check_bones(mm: np.ndarray, keypoints: KeypointLayout, units: str) -> None:
+    """A pose estimator's keypoints in other units than the request says (mm sent as m, or m as mm) are a 422."""
+    ratio = keypoints.bone_ratio(mm)
+    low, high = BONE_RATIO_RANGE
+    if not low <= ratio <= high:
+        raise InvalidPoses(f"read in '{units}', the poses' bones are {ratio:.3g} times as long as a person's "
+                           f"(median over frames and bones; the model's skeleton has bones of "
+                           f"{keypoints.bone_mm.min():.0f}-{keypoints.bone_mm.max():.0f} mm): are the poses in "
+                           f"other units than '{units}'?")
 
 
 def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard, full_tree: bool = False) -> np.ndarray:
@@ -135,7 +174,9 @@ def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard, full_
         for joint, twin in card.twins.items():
             full[:, joint] = full[:, twin]
         radius = full
-    return (radius / MM_PER[fmt.units]).astype(np.float32)
+    if fmt.layout in card.keypoint_layouts:
+        radius = radius[:, list(card.keypoint_layouts[fmt.layout].joints)]
+    return np.ascontiguousarray(radius / MM_PER[fmt.units], dtype=np.float32)  # the JSON encoder needs C order
 
 
 def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
@@ -164,4 +205,6 @@ def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
         poses = np.einsum("njc,ndc->njd", poses, _rot_y(heading)) + root[:, None]
         if fmt.up == "z":
             poses = poses @ Z_UP_TO_Y_UP
-    return (poses / MM_PER[fmt.units]).astype(np.float32)
+    if fmt.layout in card.keypoint_layouts:
+        poses = poses[:, list(card.keypoint_layouts[fmt.layout].joints)]
+    return np.ascontiguousarray(poses / MM_PER[fmt.units], dtype=np.float32)  # the JSON encoder needs C order

@@ -12,13 +12,14 @@ import pytest
 from mgcn_client import AsyncMotionClient, InvalidRequest, MotionClient, NotFound, StreamClosed, Unauthorized
 from mgcn_client.replay import default_model
 from mgcn_client.replay import main as replay
+from model.data import get_dataset, load_sequences
 from service.app import WEB_DIR
-from tests.conftest import walking_poses
+from service.core.frames import Z_UP_TO_Y_UP
+from tests.conftest import require_data, walking_poses
 
 CLIP = np.array(json.loads((WEB_DIR / "clip_cmu_walking.json").read_text())["frames"], dtype=np.float32)
 
 
-@pytest.mark.slow
 def assert_answers_in_order(predictions, due: range, shape: tuple[int, ...]) -> None:
     """Answers of windows that were due, in order, none twice, the last due one among them, each of the shape
     asked and finite. Which windows in between are answered depends on the machine's speed, not checked."""
@@ -28,6 +29,7 @@ def assert_answers_in_order(predictions, due: range, shape: tuple[int, ...]) -> 
     assert all(p.frames.shape == shape and np.isfinite(p.frames).all() for p in predictions)
 
 
+@pytest.mark.slow
 def test_sync_client_end_to_end(start_server):
     _, base, _ = start_server()
     window = walking_poses()
@@ -242,3 +244,20 @@ def test_the_client_returns_radii_with_the_frames_when_asked(start_server):
         with pytest.raises(InvalidRequest) as refused:
             client.predict(window, horizon=10, uncertainty=0.2)
         assert refused.value.code == "unsupported_uncertainty"
+
+
+@pytest.mark.slow
+def test_a_robot_in_ros_frame_streams_a_pose_estimators_keypoints(start_server):
+    """docs/api.md's worked example: 17 keypoints, world frame, z up, metres, binary stream with radii."""
+    require_data("h36m", "S11")
+    world = load_sequences(get_dataset("h36m"), ["S11"], actions=["walking"], representation="world")[0].frames
+    keypoints = world[:14, [0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27]] @ Z_UP_TO_Y_UP / 1000
+    _, base, _ = start_server()
+    with MotionClient(base, layout="h36m17", frame="world", up="z", units="m") as robot:
+        frames, radius = robot.predict(keypoints[-10:], horizon=25, uncertainty=0.9)
+        assert frames.shape == (25, 17, 3) and radius.shape == (25, 17)
+        assert abs(frames[0, 0, 2] - keypoints[-1, 0, 2]) < 0.05  # the hip's height, z up, in metres
+        answers = list(robot.stream(keypoints, horizon=25, uncertainty=0.9, fps=25))
+    assert_answers_in_order(answers, range(9, 14), (25, 17, 3))
+    assert answers[-1].radius.shape == (25, 17)
+    np.testing.assert_allclose(answers[-1].frames, frames, atol=1e-4)

@@ -105,3 +105,23 @@ def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, da
     assert set(srnn8["zero_velocity"]["mae"]) == {"80", "160", "320", "400"}
     assert all(srnn8["model"]["mae_wrapped"][ms] <= srnn8["model"]["mae"][ms] + 1e-9 for ms in srnn8["model"]["mae"])
     assert 0.2 < srnn8["zero_velocity"]["mae"]["80"] < 0.4  # S11's zero-velocity MAE (reference: 0.31 rad)
+
+
+@pytest.mark.slow
+def test_mgcn_keypoints_refits_the_shipped_cards_keypoint_layout_from_its_training_subjects(tmp_path, data_root):
+    import shutil
+
+    from model.keypoints import main as keypoints
+    from service.core.card import ModelCard
+
+    for suffix in (".onnx", ".json"):
+        shutil.copy(BUNDLED_MODELS / f"h36m-small-t10{suffix}", tmp_path / f"model{suffix}")
+    keypoints([str(tmp_path / "model.onnx"), "--data-root", str(data_root)])
+    shipped = json.loads((BUNDLED_MODELS / "h36m-small-t10.json").read_text())["skeleton"]["keypoint_layouts"]
+    metadata = {p.key: p.value for p in onnx.load(str(tmp_path / "model.onnx")).metadata_props}
+    refitted = json.loads(metadata["card"])["skeleton"]["keypoint_layouts"]
+    assert refitted["h36m17"]["fitted_on"]["folders"] == ["S1", "S6", "S7", "S8", "S9"]
+    assert refitted["h36m17"]["imputed"] == [4, 5, 9, 10, 21, 22, 29, 30]
+    np.testing.assert_allclose(refitted["h36m17"]["weights"], shipped["h36m17"]["weights"], atol=1e-6)
+    card = ModelCard.from_json(metadata["card"], tmp_path / "model.onnx")
+    assert card.keypoint_layouts["h36m17"].joints[:4] == (0, 1, 2, 3)

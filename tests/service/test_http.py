@@ -272,9 +272,9 @@ def test_metrics_are_prometheus_text(client):
     assert metric_value(text, "mgcn_stream_messages_total", type="hello") >= 1
 
 
-def test_world_frame_requires_the_full_tree(registry):
+def test_world_frame_requires_a_layout_with_the_root_and_hips(registry):
     card = registry.resolve(None, 10).card
-    with pytest.raises(ValueError, match="full-tree"):
+    with pytest.raises(ValueError, match="a layout with the root and hips, e.g. h36m32 or h36m17"):
         PoseFormat(frame="world").check(card)
 
 

@@ -122,8 +122,9 @@ def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_mode
     make_store.run(scenario)
 
 
-def test_a_session_keeps_its_whole_pose_format(make_store, registry):
-    fmt = PoseFormat(units="m", layout="h36m32", frame="world", up="z")
+@pytest.mark.parametrize("layout", ["h36m32", "h36m17"])
+def test_a_session_keeps_its_whole_pose_format(make_store, registry, layout):
+    fmt = PoseFormat(units="m", layout=layout, frame="world", up="z")
 
     async def scenario() -> None:
         store = make_store()

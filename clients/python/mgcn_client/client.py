@@ -35,8 +35,8 @@ class StreamPrediction:
     scored: np.ndarray | None = None  # (horizon,) how many of its predictions have been scored per future frame
 
 
-def _options(units, layout, frame, output) -> dict:
-    chosen = {"units": units, "layout": layout, "frame": frame, "output": output}
+def _options(units, layout, frame, output, up) -> dict:
+    chosen = {"units": units, "layout": layout, "frame": frame, "output": output, "up": up}
     return {k: v for k, v in chosen.items() if v is not None}
 
 
@@ -170,11 +170,11 @@ class _Base(Generic[HttpClient]):
 
     def __init__(self, base_url: str = "http://127.0.0.1:8000", api_key: str | None = None, *,
                  units: str | None = None, layout: str | None = None, frame: str | None = None,
-                 output: str | None = None, timeout: float = 10.0) -> None:
+                 output: str | None = None, up: str | None = None, timeout: float = 10.0) -> None:
         self.base_url = base_url.rstrip("/")
         self.ws_url = self.base_url.replace("http", "ws", 1) + "/v1/stream"
         self.api_key = api_key
-        self.options = _options(units, layout, frame, output)
+        self.options = _options(units, layout, frame, output, up)
         self.headers = {"X-API-Key": api_key} if api_key else {}
         self.http: HttpClient = self._http_class(base_url=self.base_url, headers=self.headers, timeout=timeout)
 

@@ -1,0 +1,106 @@
+"""Accuracy of world-frame requests through the service's own transforms, by the layout the poses come in:
+the full 32-joint tree (y up, mm) against the 17 keypoints of pose estimators (z up, metres), on recordings with
+the global motion kept, scored over the 17 keypoints and (full tree) over all 32 joints.
+
+    python -m bench.layouts service/models/h36m-small-t10.onnx
+    python -m bench.layouts service/models/h36m-small-t10.onnx --folder S11
+
+MPJPE in mm under the test protocols' windows (srnn8, 256), averaged over actions; zero velocity (the last
+observed pose held, global motion included) beside. Results go to bench/results/layouts.json, keyed by model and
+folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnxruntime
+
+from bench.records import RESULTS, command_line, update_key
+from model.data import get_dataset, load_sequences
+from model.metrics import horizon_frames
+from model.windows import INPUT_FRAMES, protocol_windows
+from service.core.card import ModelCard
+from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, from_model_frame, to_model_frame
+
+FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
+           "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
+
+
+def client_windows(windows: np.ndarray, layout: str, card: ModelCard) -> np.ndarray:
+    """World windows (y up, mm, full tree) as a client in `layout` sends them."""
+    if layout == "h36m32":
+        return windows
+    return windows[:, :, list(card.keypoint_layouts[layout].joints)] @ Z_UP_TO_Y_UP / 1000.0
+
+
+def answers_in_mm(session: onnxruntime.InferenceSession, card: ModelCard, observed: np.ndarray, layout: str,
+                  horizon: int) -> np.ndarray:
+    """(n, 10, joints, 3) client poses -> (n, horizon, joints, 3) answers, back in y-up mm."""
+    fmt = FORMATS[layout]
+    rows, motions = zip(*(to_model_frame(window, fmt, card) for window in observed))
+    future = session.run(None, {"poses": np.stack(rows)})[0][:, :horizon]
+    answers = np.stack([from_model_frame(f, fmt, card, m) for f, m in zip(future, motions)])
+    return answers if layout == "h36m32" else answers @ Z_UP_TO_Y_UP.T * 1000.0
+
+
+def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(predicted - truth, axis=-1).mean(axis=(0, 2))
+
+
+def study(model: Path, folder: str, threads: int = 1) -> dict:
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads
+    session = onnxruntime.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    card = ModelCard.from_json(session.get_modelmeta().custom_metadata_map["card"], model)
+    spec = get_dataset(card.dataset)
+    keypoints = list(card.keypoint_layouts["h36m17"].joints)
+    sequences = load_sequences(spec, [folder], representation="world")
+    horizon, frames_at = card.horizon, horizon_frames(card.horizon)
+    result: dict = {}
+    for protocol in spec.test_protocols:
+        rows: dict[str, list[np.ndarray]] = {}
+        for action in spec.actions:
+            windows = protocol_windows(sequences, action, protocol, INPUT_FRAMES + horizon).astype(np.float64)
+            if len(windows) == 0:
+                continue
+            truth = windows[:, INPUT_FRAMES:]
+            held = np.repeat(windows[:, INPUT_FRAMES - 1:INPUT_FRAMES], horizon, axis=1)
+            full = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], "h36m32", horizon)
+            sent = client_windows(windows[:, :INPUT_FRAMES], "h36m17", card)
+            from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon)
+            scores = {"h36m32 in, 17 keypoints": mpjpe(full[:, :, keypoints], truth[:, :, keypoints]),
+                      "h36m17 in (z up, m)": mpjpe(from_keypoints, truth[:, :, keypoints]),
+                      "zero velocity, 17 keypoints": mpjpe(held[:, :, keypoints], truth[:, :, keypoints]),
+                      "h36m32 in, 32 joints": mpjpe(full, truth),
+                      "zero velocity, 32 joints": mpjpe(held, truth)}
+            for name, per_frame in scores.items():
+                rows.setdefault(name, []).append(per_frame)
+        result[protocol] = {name: {str(ms): round(float(np.mean(per_action, axis=0)[i]), 2)
+                                   for ms, i in frames_at.items()} for name, per_action in rows.items()}
+    return result
+
+
+def table(result: dict) -> str:
+    lines = []
+    for protocol, rows in result.items():
+        times = list(next(iter(rows.values())))
+        lines += [f"{protocol}: | " + " | ".join(f"{t} ms" for t in times) + " |"]
+        lines += [f"  {name}: " + " / ".join(f"{v:.2f}" for v in values.values()) for name, values in rows.items()]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = command_line("bench.layouts", __doc__)
+    parser.add_argument("model", type=Path)
+    parser.add_argument("--folder", default="S11", help="a subject folder with the global motion kept")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    result = study(args.model, args.folder, args.threads)
+    update_key(RESULTS / "layouts.json", f"{args.model.stem} {args.folder}", result)
+    print(table(result))
+
+
+if __name__ == "__main__":
+    main()
