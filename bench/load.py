@@ -13,7 +13,11 @@ running deploy/haproxy.cfg), bounded in count and time, and stops by itself. Rep
 CPU time of every serving process together (workers, replicas, balancer, Redis). That CPU is split into the
 processes' main threads (mgcn-serve's event loop; also Redis' and HAProxy's where they run) and their other
 threads (mgcn-serve's inference lanes), per pose and per prediction, so a run shows whether the serving code
-or the model is what fills the cores.
+or the model is what fills the cores. Beside them: the mean batch the server formed (its /metrics), and the
+host's steal time and the CPU of processes it did not start (/proc/stat): a run where either is over its limit
+is flagged NOT QUIET (bench/host.py). After the runs, with the server stopped, the bare model's sustained
+predictions/s on the server's threads and lanes (bench/ceiling.py) and the efficiency: the streams held x 25 fps
+over that ceiling at their mean batch.
 
 Results go to bench/results/load.json, one key per kind of run (single, sweep, soak, workers, balancer): a
 run replaces the last run of its kind and keeps the others.
@@ -39,8 +43,11 @@ import numpy as np
 import websockets
 from tqdm import tqdm
 
+from bench.ceiling import ceiling, rate_at
+from bench.host import HostSample, host_report
 from bench.records import RESULTS, ROOT, command_line, update_key
 from service.core.card import ModelCard
+from service.settings import Settings
 
 try:  # the load generator shares the server's cores, so it should spend as little CPU as it can
     from uvloop import run as run_event_loop
@@ -218,6 +225,8 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
     stats = {"latencies": [], "late": 0, "errors": 0, "sent": 0, "expected": 0, "http_latencies": [],
              "http_errors": 0, "rss_mib": []}
     pids = deployment.pids()
+    batches_start = await batch_counts(port, card.name)
+    host_start, wall_start = HostSample.now(), time.perf_counter()
     rss_start, cpu_start = process_stats(pids)
     loop_cpu_start = main_thread_cpu_seconds(pids)
     client_cpu_start = _own_cpu_seconds()
@@ -238,6 +247,9 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
     rss_end, cpu_end = process_stats(pids)
     loop_cpu = main_thread_cpu_seconds(pids) - loop_cpu_start
     client_cpu = _own_cpu_seconds() - client_cpu_start
+    host = host_report(host_start, HostSample.now(), cpu_end - cpu_start + client_cpu,
+                       time.perf_counter() - wall_start)
+    batch_sum, batch_count = np.subtract(await batch_counts(port, card.name), batches_start)
     for message in sorted(stats.get("error_messages", ()))[:5]:
         print("server said:", message, file=sys.stderr)
     latencies = np.array(stats["latencies"] or [np.nan])
@@ -256,7 +268,20 @@ async def run_load(port: int, deployment: Deployment, sessions: int, duration: f
         # where the server's CPU went: main threads (the event loops) against the rest (the inference lanes)
         "event_loop_cores": loop_cpu / duration, "event_loop_cpu_us_per_pose": 1e6 * loop_cpu / max(stats["sent"], 1),
         "other_threads_cpu_us_per_prediction": 1e6 * (cpu_end - cpu_start - loop_cpu) / max(received, 1),
+        "mean_batch": float(batch_sum / batch_count) if batch_count else None, "host": host,
     }
+
+
+async def batch_counts(port: int, model: str) -> tuple[float, float]:
+    """The server's batch-size histogram of the model so far: (windows, onnxruntime calls)."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=5) as client:
+        text = (await client.get("/metrics")).text
+    samples = [sample for family in text_string_to_metric_families(text) for sample in family.samples
+               if sample.labels.get("model") == model]
+    return (sum(s.value for s in samples if s.name == "mgcn_batch_size_sum"),
+            sum(s.value for s in samples if s.name == "mgcn_batch_size_count"))
 
 
 def _own_cpu_seconds() -> float:
@@ -290,7 +315,8 @@ def markdown_row(r: dict) -> str:
           f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
           f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} | {r['server_cores']:.2f} | "
           f"{r['event_loop_cores']:.2f} | {r['event_loop_cpu_us_per_pose']:.0f} | "
-          f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} |")
+          f"{r['other_threads_cpu_us_per_prediction']:.0f} | {r['load_client_cores']:.2f} | "
+          f"{r['mean_batch'] or 0:.2f} | {100 * r['host']['steal_fraction']:.1f}% | {r['host']['foreign_cores']:.2f} |")
 
 
 def _setting(text: str) -> tuple[str, str]:
@@ -336,8 +362,8 @@ def main() -> None:
     try:
         print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
               "server CPU us/message | server cores | of which event loops | event loop us/pose | "
-              "inference lanes us/prediction | load client cores |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+              "inference lanes us/prediction | load client cores | mean batch | steal | other cores |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
         counts = [s for _ in range(max(1, args.repeats)) for s in args.sweep or [args.sessions]]
         for sessions in tqdm(counts, desc="load runs", unit="run"):
             result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,
@@ -350,12 +376,33 @@ def main() -> None:
     if args.repeats > 1:
         print_summary(summary)
     held = [s["sessions"] for s in summary if s["median_p99_ms"] < LATE_MS and s["errors"] == 0]
-    ceiling = flop_ceiling(card, raw_card)
+    flop_sessions = flop_ceiling(card, raw_card)
     print(f"\nlargest N with p99 < {LATE_MS:.0f} ms and no errors: {max(held) if held else 'none'}; "
-          f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {ceiling:.0f} sessions")
+          f"FLOP-bound ceiling (GEMM peak / FLOPs / 25 fps): {flop_sessions:.0f} sessions")
+    model_ceiling = efficiency = None
+    if args.workers == 1 and not args.balancer:  # the bare model on the server's threads and lanes, server stopped
+        settings = server_settings(deployment.env)
+        model_ceiling = ceiling(ROOT / "service" / "models" / f"{args.model}.onnx", settings.threads,
+                                settings.inference_lanes, allow_spinning=settings.allow_spinning)
+        if held:
+            batches = [r["mean_batch"] for r in results if r["sessions"] == max(held) and r["mean_batch"]]
+            efficiency = max(held) * FPS / rate_at(model_ceiling, float(np.median(batches)) if batches else 1.0)
+        print(f"bare model, {settings.inference_lanes} lanes x {settings.threads} threads, predictions/s by batch: "
+              f"{model_ceiling}; efficiency (streams held x {FPS} / the ceiling at their mean batch): "
+              f"{'none' if efficiency is None else f'{100 * efficiency:.0f}%'}")
+    starved = [r["sessions"] for r in results if not r["host"]["quiet"]]
+    if starved:
+        print(f"NOT QUIET: steal or other processes' CPU over the limits in the runs of {sorted(set(starved))} "
+              f"sessions (bench/host.py): do not report these numbers")
     update_key(args.json, run_kind(args, duration),
                {"model": args.model, "workers": args.workers, "balancer": args.balancer, "runs": results,
-                "summary": summary, "largest_n": max(held) if held else None, "flop_ceiling_sessions": ceiling})
+                "summary": summary, "largest_n": max(held) if held else None, "flop_ceiling_sessions": flop_sessions,
+                "model_ceiling_per_s": model_ceiling, "efficiency": efficiency, "quiet": not starved})
+
+
+def server_settings(env: dict[str, str]) -> Settings:
+    """The settings the started server runs with (its environment's MGCN_ variables), for its threads and lanes."""
+    return Settings(**{key[len("MGCN_"):].lower(): value for key, value in env.items() if key.startswith("MGCN_")})
 
 
 def run_kind(args: argparse.Namespace, duration: float) -> str:

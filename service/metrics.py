@@ -53,6 +53,12 @@ class ServiceMetrics:
         self.stream_coverage = Histogram("mgcn_stream_observed_coverage", "a websocket stream's observed coverage of "
                                          "its radii when it closed, by future time", ["model", "ms"],
                                          buckets=_COVERAGE_BUCKETS, registry=self.registry)
+        self.loop_lag = Histogram("mgcn_event_loop_lag_seconds", "how much later than asked the event loop ran a "
+                                  "timer (sampled every 0.25 s): time its callbacks wait for the loop",
+                                  buckets=_LATENCY_BUCKETS, registry=self.registry)
+        self.loop_cpu = Counter("mgcn_event_loop_cpu_seconds_total", "CPU time of the event loop's thread (the "
+                                "service's own work; the model runs in the inference lanes' threads)",
+                                registry=self.registry)
         self.shed = Counter("mgcn_shed_total", "requests refused because the queue was full", ["model"],
                             registry=self.registry)
 

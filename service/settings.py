@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -44,6 +45,9 @@ class Settings(BaseSettings):
     ws_compression: bool = Field(False, description="websocket permessage-deflate: CPU on every message, and "
                                                     "float poses barely compress")
     ws_max_messages_per_s: float = Field(200.0, gt=0, description="per-connection websocket message rate")
+    ws_implementation: Literal["websockets-sansio", "websockets"] = Field(
+        "websockets-sansio", description="uvicorn's websocket protocol: the websockets library's sans-I/O core, or "
+                                         "its older asyncio implementation")
     api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="grace for in-flight work on SIGTERM")

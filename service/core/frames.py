@@ -110,9 +110,10 @@ def check_finite(poses: np.ndarray) -> None:
 
 
 def check_values(poses: np.ndarray, limit_mm: float) -> None:
-    """Finite, and no coordinate beyond `limit_mm`; bad input raises InvalidPoses."""
-    check_finite(poses)
-    if np.abs(poses).max(initial=0.0) > limit_mm:
+    """Finite, and no coordinate beyond `limit_mm`; bad input raises InvalidPoses. One reduction for both on
+    the per-pose path: NaN fails the comparison too, and only a failure looks closer."""
+    if poses.size and not np.abs(poses).max() <= limit_mm:
+        check_finite(poses)
         raise InvalidPoses(f"poses contain coordinates beyond {limit_mm:g} mm")
 
 
@@ -127,7 +128,9 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
         got = f"{poses.shape[1]} joints, " if poses.ndim == 3 and poses.shape[2] == 3 else ""
         raise InvalidPoses(f"expected poses of shape [frames][{expected}][3] ({expected} joints x 3 for layout "
                            f"{fmt.layout}), got {got}shape {shape_text(poses.shape)}")
-    mm = poses.astype(np.float64) * MM_PER[fmt.units]
+    mm = np.asarray(poses, dtype=np.float64)  # client_poses' array as it is: nothing below writes into it
+    if fmt.units != "mm":
+        mm = mm * MM_PER[fmt.units]
     check_values(mm, MAX_WORLD_MM if fmt.frame == "world" else MAX_MODEL_FRAME_MM)
     keypoints = card.keypoint_layouts.get(fmt.layout)
     if keypoints is not None:

@@ -77,7 +77,8 @@ def serve_on(settings: Settings, sockets: list[socket.socket] | None = None) -> 
         sys.exit(f"mgcn-serve: cannot serve: {error}")
     app = create_app(settings, registry)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
-                            ws_max_size=settings.max_body_bytes, ws_per_message_deflate=settings.ws_compression,
+                            ws=settings.ws_implementation, ws_max_size=settings.max_body_bytes,
+                            ws_per_message_deflate=settings.ws_compression,
                             # uvicorn annotates int | None but hands it to asyncio.timeout(), which takes
                             # float seconds: the annotation is narrower than what uvicorn accepts
                             timeout_graceful_shutdown=settings.shutdown_timeout_s,  # type: ignore[arg-type]

@@ -50,6 +50,10 @@ class MicroBatcher:
         self._free_lanes = asyncio.Semaphore(lanes)
         self._running: set[asyncio.Task] = set()
         self._worker: asyncio.Task | None = None
+        name = model.card.name  # the metrics' children, looked up once rather than a batch
+        self._queue_seconds = METRICS.queue_seconds.labels(model=name)
+        self._inference_seconds = METRICS.inference_seconds.labels(model=name)
+        self._batch_size = METRICS.batch_size.labels(model=name)
 
     def start(self) -> None:
         self._worker = asyncio.get_running_loop().create_task(self._run())
@@ -108,22 +112,21 @@ class MicroBatcher:
                 self._queue.task_done()
 
     async def _infer(self, loop: asyncio.AbstractEventLoop, batch: list[_Pending]) -> None:
-        name = self.model.card.name
         started = time.perf_counter()
-        queue_seconds = METRICS.queue_seconds.labels(model=name)  # one label lookup a batch, not a window
         for pending in batch:
-            queue_seconds.observe(started - pending.queued_at)
+            self._queue_seconds.observe(started - pending.queued_at)
         try:
             windows = np.stack([p.window for p in batch])
             future, model_s = await loop.run_in_executor(self._executor, self._timed_predict, windows)
         except Exception as error:  # an inference failure answers every caller of this batch, never the loop
-            log.warning("inference failed", extra={"model": name, "error": f"{type(error).__name__}: {error}"})
+            log.warning("inference failed", extra={"model": self.model.card.name,
+                                                   "error": f"{type(error).__name__}: {error}"})
             for pending in batch:
                 if not pending.future.done():
                     pending.future.set_exception(InferenceFailed("the model failed on this input"))
             return
-        METRICS.inference_seconds.labels(model=name).observe(time.perf_counter() - started)
-        METRICS.batch_size.labels(model=name).observe(len(batch))
+        self._inference_seconds.observe(time.perf_counter() - started)
+        self._batch_size.observe(len(batch))
         for pending, result in zip(batch, future):
             if not pending.future.done():  # a caller that went away has cancelled its future
                 pending.future.set_result((result, CallTiming(started - pending.queued_at, model_s)))

@@ -13,6 +13,7 @@ from service.core.frames import PoseFormat, from_model_frame, radius_to_client, 
 from service.core.online import OnlineRadii
 from service.metrics import METRICS, REPORTED_MS
 from service.runtime.batcher import CallTiming, MicroBatcher
+from service.runtime.loop_monitor import LoopMonitor
 from service.runtime.registry import LoadedModel, ModelRegistry
 from service.settings import Settings
 from service.stores.base import SessionStore
@@ -54,12 +55,15 @@ class Engine:
         self.sessions: SessionStore = self.streams if settings.session_store == "memory" else RedisSessionStore(
             settings.session_store, settings.max_sessions, settings.session_ttl_s)
         self._counters: dict[tuple[str, int], list] = {}  # the coverage counters of each model and horizon
+        self.loop_monitor = LoopMonitor()
 
     def start(self) -> None:
         for batcher in self.batchers.values():
             batcher.start()
+        self.loop_monitor.start()
 
     async def stop(self) -> None:
+        await self.loop_monitor.stop()
         for batcher in self.batchers.values():
             await batcher.stop()
         await self.sessions.shutdown()

@@ -1,5 +1,7 @@
 import json
 import re
+import struct
+import time
 
 import numpy as np
 import pytest
@@ -270,6 +272,26 @@ def test_metrics_are_prometheus_text(client):
         assert metric_value(text, f"{histogram}_count", model=model) >= 2, histogram
     assert metric_value(text, "mgcn_stream_prediction_seconds_count", model=model) >= 1
     assert metric_value(text, "mgcn_stream_messages_total", type="hello") >= 1
+
+
+def test_metrics_show_the_event_loops_lag_and_cpu_and_count_binary_poses(client):
+    """The split an operator needs: the loop's CPU (the service's own work) beside the messages it handled."""
+    before = client.get("/metrics").text
+    with client.websocket_connect("/v1/stream") as ws:
+        ws.send_json({"type": "hello", "horizon": 10, "encoding": "f32"})
+        ws.receive_json()
+        for seq, pose in enumerate(POSES):
+            ws.send_bytes(struct.pack("<q", seq) + pose.astype("<f4").tobytes())
+        ws.receive_bytes()
+    time.sleep(0.6)  # at least two of the monitor's samples
+    after = client.get("/metrics").text
+    poses = (metric_value(after, "mgcn_stream_messages_total", type="pose")
+             - metric_value(before, "mgcn_stream_messages_total", type="pose"))
+    assert poses == len(POSES)
+    assert metric_value(after, "mgcn_event_loop_lag_seconds_count") > metric_value(
+        before, "mgcn_event_loop_lag_seconds_count")
+    assert metric_value(after, "mgcn_event_loop_cpu_seconds_total") > metric_value(
+        before, "mgcn_event_loop_cpu_seconds_total")
 
 
 def test_world_frame_requires_a_layout_with_the_root_and_hips(registry):

@@ -27,6 +27,7 @@ from service.stores.memory import Session
 CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_TRY_LATER = (
     1001, 1003, 1007, 1008, 1009, 1013)
 MAX_CONTROL_BACKLOG = 64
+BINARY_POSES = METRICS.stream_messages.labels(type="pose")  # counted on the hot path: the child looked up once
 
 
 def _api_error(error: ServiceError | DomainError) -> ServiceError:
@@ -231,6 +232,7 @@ class StreamConnection:
         self._accept(self.session, self.model, seq, pose_joints(body["joints"], joints, fmt.layout))
 
     async def _on_binary_pose(self, session: Session, model: LoadedModel, data: bytes) -> None:
+        BINARY_POSES.inc()
         seq = pose_seq(data)  # an error names the pose it answers, where the frame holds a seq
         try:
             seq, pose = decode_pose(data, session.pose_format.joints_in(session.card))
