@@ -63,9 +63,8 @@ class KeypointLayout:
                   offsets_mm: np.ndarray, hips: tuple[int, int]) -> KeypointLayout:
         joints = tuple(int(j) for j in block["joints"])
         imputed_joints = [int(j) for j in block["imputed"]]
-        if sorted({*joints, *imputed_joints} & set(used_joints)) != sorted(used_joints) or \
-                set(imputed_joints) & set(joints):
-            raise ValueError("a keypoint layout's joints and imputed joints must partition the model's joints")
+        if set(imputed_joints) != set(used_joints) - set(joints):
+            raise ValueError("a keypoint layout's imputed joints are the model's joints it lacks")
         if joints[0] != 0 or not set(hips) <= set(joints):
             raise ValueError("a keypoint layout holds the root, first, and the hips (the world frame needs them)")
         present = tuple(i for i, j in enumerate(used_joints) if j in joints)
@@ -86,7 +85,7 @@ class KeypointLayout:
 
     def bone_ratio(self, poses_mm: np.ndarray) -> float:
         """Median over frames and bones of a pose's bone lengths over the skeleton's: about 1 for a person in
-        the right units, 1000 for metres sent as millimetres."""
+        the right units, 1000 for millimetres sent as metres."""
         children, parents = (list(side) for side in zip(*self.bones))
         lengths = np.linalg.norm(poses_mm[:, children] - poses_mm[:, parents], axis=-1)
         return float(np.median(lengths / self.bone_mm))
