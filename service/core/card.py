@@ -101,7 +101,7 @@ class ModelCard:
     full_tree_joints: int
     twins: dict[int, int]
     constant_joints_mm: dict[int, tuple[float, float, float]]  # root-relative, fixed in the model frame
-    hips: tuple[int, int]  # (left, right) full-tree joints whose direction gives the heading
+    hips: tuple[int, int]  # (right, left) full-tree joints whose direction gives the heading
     input_frames: int
     horizon: int
     fps: int
