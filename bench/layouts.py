@@ -28,11 +28,9 @@ FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
 
 
-def client_windows(windows: np.ndarray, layout: str, card: ModelCard) -> np.ndarray:
-    """World windows (y up, mm, full tree) as a client in `layout` sends them."""
-    if layout == "h36m32":
-        return windows
-    return windows[:, :, list(card.keypoint_layouts[layout].joints)] @ Z_UP_TO_Y_UP / 1000.0
+def keypoint_windows(windows: np.ndarray, card: ModelCard) -> np.ndarray:
+    """World windows (y up, mm, full tree) as a pose estimator feeding a robot sends them: h36m17, z up, m."""
+    return windows[:, :, list(card.keypoint_layouts["h36m17"].joints)] @ Z_UP_TO_Y_UP / 1000.0
 
 
 def answers_in_mm(session: onnxruntime.InferenceSession, card: ModelCard, observed: np.ndarray, layout: str,
@@ -68,7 +66,7 @@ def study(model: Path, folder: str, threads: int = 1) -> dict:
             truth = windows[:, INPUT_FRAMES:]
             held = np.repeat(windows[:, INPUT_FRAMES - 1:INPUT_FRAMES], horizon, axis=1)
             full = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], "h36m32", horizon)
-            sent = client_windows(windows[:, :INPUT_FRAMES], "h36m17", card)
+            sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
             from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon)
             scores = {"h36m32 in, 17 keypoints": mpjpe(full[:, :, keypoints], truth[:, :, keypoints]),
                       "h36m17 in (z up, m)": mpjpe(from_keypoints, truth[:, :, keypoints]),
