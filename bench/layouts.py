@@ -23,6 +23,7 @@ from model.metrics import horizon_frames
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
 from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, from_model_frame, to_model_frame
+from service.core.onnx_options import session_options
 
 FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
@@ -48,9 +49,8 @@ def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def study(model: Path, folder: str, threads: int = 1) -> dict:
-    options = onnxruntime.SessionOptions()
-    options.intra_op_num_threads = threads
-    session = onnxruntime.InferenceSession(str(model), options, providers=["CPUExecutionProvider"])
+    session = onnxruntime.InferenceSession(str(model), session_options(threads, allow_spinning=False),
+                                           providers=["CPUExecutionProvider"])
     card = ModelCard.from_json(session.get_modelmeta().custom_metadata_map["card"], model)
     spec = get_dataset(card.dataset)
     keypoints = list(card.keypoint_layouts["h36m17"].joints)

@@ -13,6 +13,7 @@ import numpy as np
 from service.core.errors import InferenceFailed, Overloaded
 from service.metrics import METRICS
 from service.runtime.registry import LoadedModel
+from service.runtime.tasks import cancel_and_wait
 
 log = logging.getLogger(__name__)
 
@@ -62,11 +63,7 @@ class MicroBatcher:
         """Finishes what is queued, then stops the collector and the lanes."""
         if self._worker is not None:
             await self._queue.join()
-            self._worker.cancel()
-            try:
-                await self._worker
-            except asyncio.CancelledError:
-                pass
+            await cancel_and_wait(self._worker)
             self._worker = None
         self._executor.shutdown(wait=True)
 

@@ -7,6 +7,7 @@ import asyncio
 import time
 
 from service.metrics import METRICS
+from service.runtime.tasks import cancel_and_wait
 
 PERIOD_S = 0.25  # one sample a quarter second: negligible work, and a stall longer than that shows at once
 
@@ -24,11 +25,7 @@ class LoopMonitor:
 
     async def stop(self) -> None:
         if self._task is not None:
-            self._task.cancel()
-            try:
-                await self._task
-            except asyncio.CancelledError:
-                pass
+            await cancel_and_wait(self._task)
             self._task = None
 
     async def _run(self) -> None:
