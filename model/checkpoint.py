@@ -137,14 +137,13 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
 
 
 LEARNED_BUFFERS = ("running_mean", "running_var", "num_batches_tracked")  # the rest are rebuilt from the config
-EPOCH_PROGRESS = ("next_batch", "order", "epoch_loss")
 
 
 def compact_checkpoint(checkpoint: Path, out: Path) -> Path:
     """A run's last.pt small enough to keep in the repository while the run goes on later (the fd96 network:
     about 4 MB): the live and averaged weights in float16 without the buffers the network rebuilds from its
-    config, and no optimiser state, which `mgcn-train --resume` rebuilds with a warm-up. The schedule, the RNG
-    and the recipe are kept; a run stopped inside an epoch resumes at that epoch's start."""
+    config, and no optimiser state, which `mgcn-train --resume` rebuilds with a warm-up. The schedule, the RNG,
+    the recipe and the place inside a stopped epoch are kept."""
     network, state = _read(checkpoint)
     learned = {name for name, _ in network.named_parameters()} | {
         name for name, _ in network.named_buffers() if name.endswith(LEARNED_BUFFERS)}
@@ -152,14 +151,10 @@ def compact_checkpoint(checkpoint: Path, out: Path) -> Path:
     def small(weights: dict) -> dict:
         return {k: v.half() if v.is_floating_point() else v for k, v in weights.items() if k in learned}
 
-    kept = {k: v for k, v in state.items() if k not in ("optimizer", *EPOCH_PROGRESS)}
+    kept = {k: v for k, v in state.items() if k != "optimizer"}
     kept["model"] = small(state["model"])
     if state.get("training_model") is not None:
         kept["training_model"] = small(state["training_model"])
-    if state.get("next_batch"):  # the stopped epoch is trained again from its start, on the same schedule
-        kept["epoch"] = state["epoch"] - 1
-        kept["scheduler"] = {**state["scheduler"], "last_epoch": state["scheduler"]["last_epoch"] - state["next_batch"],
-                             "_step_count": state["scheduler"]["_step_count"] - state["next_batch"]}
     save_atomically(kept, out)
     return out
 

@@ -280,37 +280,46 @@ def _sequences(args: argparse.Namespace, spec: DatasetSpec, representation: str)
 @dataclass
 class EpochProgress:
     """Where a run stands inside an epoch. A run stopped between two batches saves it in last.pt and resumes
-    at the next batch of the same shuffled order, so a stop costs no training (before, the rest of the epoch
-    was skipped, and the schedule never reached its end)."""
+    at the next batch of the same shuffled order, so a stop costs no training. The order is kept as the shuffling
+    generator's state it was drawn from (5 KB, where the order itself is 1.4 MB for Human3.6M), so that a compact
+    checkpoint keeps it too."""
 
     epoch: int
     order: torch.Tensor  # the epoch's shuffled window indices
+    shuffle_state: torch.Tensor  # the generator's state the order was drawn from
     next_batch: int = 0
     loss_total: float = 0.0  # the summed training loss of its batches so far, and their windows
     windows: int = 0
+
+    @classmethod
+    def shuffled(cls, epoch: int, windows: int, generator: torch.Generator, device: torch.device) -> EpochProgress:
+        """A new epoch in an order drawn from the run's generator."""
+        state = generator.get_state()
+        return cls(epoch, torch.randperm(windows, generator=generator).to(device), state)
 
     def saved(self, steps_per_epoch: int) -> dict:
         """What last.pt keeps of it: nothing once the epoch is complete."""
         if self.next_batch >= steps_per_epoch:
             return {}
-        return {"next_batch": self.next_batch, "order": self.order.to(torch.int32).cpu(),
-                "epoch_loss": [self.loss_total, self.windows]}
+        return {"next_batch": self.next_batch, "shuffle_state": self.shuffle_state,
+                "epoch_windows": len(self.order), "epoch_loss": [self.loss_total, self.windows]}
 
 
 def _resumed_progress(state: dict | None, windows: int, device: torch.device) -> EpochProgress | None:
     """The epoch a checkpoint stopped inside, if it did (checkpoints from before mid-epoch resumes have none).
-    If the training set no longer has that epoch's number of windows (the data changed on disk), its order
-    is void: None, and the caller starts that epoch over."""
+    If the training set no longer has that epoch's number of windows (the data changed on disk), or the
+    checkpoint predates kept shuffle states, its order is void: None, and the caller starts that epoch over."""
     if state is None or not state.get("next_batch"):
         return None
-    order = state["order"]
-    if len(order) != windows:
-        print(f"the training set now has {windows} windows, not the {len(order)} of stopped epoch {state['epoch']}: "
+    stopped_with = state.get("epoch_windows")
+    if stopped_with != windows:
+        print(f"the training set now has {windows} windows, not the {stopped_with} of stopped epoch {state['epoch']}: "
               "the epoch starts over")
         return None
+    generator = torch.Generator().set_state(state["shuffle_state"])
     loss_total, seen = state["epoch_loss"]
-    return EpochProgress(state["epoch"], order.to(device=device, dtype=torch.int64), state["next_batch"],
-                         loss_total, seen)
+    progress = EpochProgress.shuffled(state["epoch"], windows, generator, device)
+    return dataclasses.replace(progress, next_batch=state["next_batch"], loss_total=loss_total, windows=seen)
 
 
 def _restore(state: dict, args: argparse.Namespace, replica: Replica, model: MGCN, optimizer: torch.optim.Optimizer,
@@ -502,8 +511,7 @@ class Run:
 
             for epoch in range(self.first_epoch, args.epochs + 1):
                 if progress is None or progress.epoch != epoch:
-                    progress = EpochProgress(epoch, torch.randperm(len(self.windows), generator=self.generator)
-                                             .to(self.device))
+                    progress = EpochProgress.shuffled(epoch, len(self.windows), self.generator, self.device)
                 stopping = self.train_epoch(progress, stop_requested)
                 rng_ranks = self.replica.gather(torch.get_rng_state())
                 if self.replica.leader:  # the followers wait in the vote below while the leader validates and saves

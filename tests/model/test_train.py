@@ -232,10 +232,11 @@ def test_a_run_stopped_inside_an_epoch_resumes_at_its_next_batch_as_if_never_sto
 
 
 @pytest.mark.slow
-def test_a_compact_checkpoint_resumes_the_stopped_epoch_from_its_start_on_the_same_schedule(synthetic_root, tmp_path,
-                                                                                          capsys):
-    """mgcn-checkpoint compact keeps float16 weights and no optimiser; the resumed run trains the stopped epoch
-    again from its first batch, at the scheduled rate after a warm-up, and ends on the schedule's last step."""
+def test_a_compact_checkpoint_resumes_the_stopped_epoch_at_its_next_batch_on_the_same_schedule(synthetic_root,
+                                                                                             tmp_path, capsys):
+    """mgcn-checkpoint compact keeps float16 weights, no optimiser, and the place in the stopped epoch; the
+    resumed run goes on at its next batch in the same order, at the scheduled rate after a warm-up, and ends on
+    the schedule's last step."""
     common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
               "32", "--stride", "10", "--threads", "1", "--epochs", "2", "--ema", "0.9", "--schedule", "cosine",
               "--data-root", str(synthetic_root)]
@@ -245,14 +246,15 @@ def test_a_compact_checkpoint_resumes_the_stopped_epoch_from_its_start_on_the_sa
     full = torch.load(run / "last.pt", weights_only=False)
     compact_checkpoint(run / "last.pt", run / "last.pt")
     compact = torch.load(run / "last.pt", weights_only=False)
-    assert "optimizer" not in compact and "next_batch" not in compact and compact["epoch"] == 0
-    assert compact["scheduler"]["last_epoch"] == full["scheduler"]["last_epoch"] - 1 == 0
+    assert "optimizer" not in compact and compact["next_batch"] == 1 and compact["epoch"] == 1
+    assert compact["scheduler"] == full["scheduler"] and torch.equal(compact["shuffle_state"], full["shuffle_state"])
     assert {v.dtype for v in compact["model"].values() if v.is_floating_point()} == {torch.float16}
     assert (run / "last.pt").stat().st_size < 0.5 * len(pickle.dumps(full))
     mgcn_train(["--resume", "--out", str(run), "--threads", "1", "--data-root", str(synthetic_root)])
-    assert "the optimiser's state is rebuilt" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "in epoch 1 after its batch 1" in out and "the optimiser's state is rebuilt" in out
     log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in log if r["complete"]] == [1, 2]
+    assert [(r["epoch"], r["complete"]) for r in log] == [(1, False), (1, True), (2, True)]
     assert all(np.isfinite(r["train_loss_mm"]) for r in log)
     assert torch.load(run / "last.pt", weights_only=False)["scheduler"]["last_epoch"] == 2 * steps_per_epoch
 
