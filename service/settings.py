@@ -48,7 +48,8 @@ class Settings(BaseSettings):
     ws_implementation: Literal["websockets-sansio", "websockets"] = Field(
         "websockets-sansio", description="uvicorn's websocket protocol: the websockets library's sans-I/O core, or "
                                          "its older asyncio implementation")
-    api_key: SecretStr | None = Field(None, description="when set, required on every route but health checks")
+    api_key: SecretStr | None = Field(None, description="when set (and not empty), required on every route but "
+                                                        "health checks")
     log_level: str = Field("info", pattern="^(debug|info|warning|error)$")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="grace for in-flight work on SIGTERM")
     drain_s: float = Field(0.0, ge=0, le=300, description="on SIGTERM, keep serving this long with /readyz "
@@ -56,6 +57,12 @@ class Settings(BaseSettings):
                                                           "balancer's health checks take the replica out of "
                                                           "rotation first (2 s is HAProxy's detection time in "
                                                           "deploy/haproxy.cfg: a check a second, down after two)")
+
+    @field_validator("api_key", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, value: object) -> object:
+        """`MGCN_API_KEY=` (as compose files pass an unset variable) means no key, not a key nobody can send."""
+        return None if value == "" else value
 
     @field_validator("session_store")
     @classmethod

@@ -32,6 +32,15 @@ def test_every_route_but_health_needs_the_key(models_dir):
         assert client.post("/v1/predict", json=window, headers={"X-API-Key": "s3cret"}).status_code == 200
 
 
+def test_an_empty_key_as_compose_files_pass_an_unset_variable_means_no_key(models_dir, monkeypatch):
+    monkeypatch.setenv("MGCN_API_KEY", "")
+    settings = Settings(models_dir=models_dir)
+    assert settings.api_key is None
+    with TestClient(create_app(settings)) as client:
+        window = {"poses": walking_poses().tolist(), "horizon": 10}
+        assert client.post("/v1/predict", json=window).status_code == 200
+
+
 def test_defaults_bind_loopback_and_limit_bodies():
     settings = Settings()
     assert settings.host == "127.0.0.1"
