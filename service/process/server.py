@@ -84,7 +84,7 @@ def serve_on(settings: Settings, sockets: list[socket.socket] | None = None) -> 
                             timeout_graceful_shutdown=settings.shutdown_timeout_s,  # type: ignore[arg-type]
                             access_log=False, lifespan="on")
     server = GracefulServer(config, app, sorted(registry.models), settings.drain_s)
-    server.run(sockets=sockets)  # uvicorn picks uvloop when installed (uvicorn[standard])
+    server.run(sockets=sockets)  # uvicorn picks uvloop and httptools, which the install brings
     sys.exit(0 if server.started else 1)
 
 
