@@ -33,13 +33,8 @@ cleanup() {
 trap cleanup EXIT
 fail() { echo "$*"; exit 1; }
 
-export DEBIAN_FRONTEND=noninteractive
-missing=""
-for tool in podman buildah debootstrap runc; do command -v "$tool" >/dev/null || missing="$missing $tool"; done
-command -v qemu-aarch64-static >/dev/null || missing="$missing qemu-user-static binfmt-support"
-if [ -n "$missing" ]; then
-  apt-get install -y -qq $missing >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq $missing >/dev/null; }
-fi
+bash .ci/apt-install.sh podman=podman buildah=buildah debootstrap=debootstrap runc=runc \
+  qemu-aarch64-static=qemu-user-static,binfmt-support
 for tool in podman-compose python3; do command -v "$tool" >/dev/null || fail "$tool is missing (the CI venv has it)"; done
 python3 -c 'import websockets' 2>/dev/null || fail "python3 lacks websockets (the CI venv has it)"
 

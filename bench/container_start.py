@@ -13,20 +13,12 @@ from __future__ import annotations
 import statistics
 import subprocess
 import time
-import urllib.request
 
 from bench.host import HostSample, host_report
 from bench.records import RESULTS, command_line, update_key
+from mgcn_client import MotionClient
 
 TIMEOUT_S = 600.0
-
-
-def _ready(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2) as response:
-            return bool(response.status == 200)
-    except OSError:
-        return False
 
 
 def cold_start_s(image: str, port: int) -> float:
@@ -36,10 +28,8 @@ def cold_start_s(image: str, port: int) -> float:
     subprocess.run(["podman", "run", "-d", "--rm", "--name", name, "--network", "host", "--read-only", "--tmpfs",
                     "/tmp", "-e", f"MGCN_PORT={port}", image], check=True, capture_output=True)
     try:
-        while not _ready(f"http://127.0.0.1:{port}/readyz"):
-            if time.perf_counter() - started > TIMEOUT_S:
-                raise TimeoutError(f"{image} was not ready after {TIMEOUT_S:.0f} s")
-            time.sleep(0.02)
+        with MotionClient(f"http://127.0.0.1:{port}") as client:
+            client.wait_ready(TIMEOUT_S, poll_s=0.02)
         return time.perf_counter() - started
     finally:
         subprocess.run(["podman", "rm", "-f", "-t", "5", name], check=False, capture_output=True)

@@ -46,6 +46,7 @@ from tqdm import tqdm
 from bench.ceiling import ceiling, rate_at
 from bench.host import HostSample, host_report
 from bench.records import RESULTS, ROOT, command_line, update_key
+from mgcn_client import MotionClient
 from service.core.card import ModelCard
 from service.settings import Settings
 
@@ -67,16 +68,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_ready(url: str, what: str, processes: list[subprocess.Popen]) -> None:
-    for _ in range(300):
-        try:
-            if httpx.get(url, timeout=1).status_code == 200:
-                return
-        except httpx.HTTPError:
-            time.sleep(0.1)
-    for process in processes:
-        process.kill()
-    raise SystemExit(f"{what} did not start")
+def _wait_ready(base: str, what: str, processes: list[subprocess.Popen]) -> None:
+    try:
+        with MotionClient(base) as client:
+            client.wait_ready(30, poll_s=0.1)
+    except TimeoutError:
+        for process in processes:
+            process.kill()
+        raise SystemExit(f"{what} did not start") from None
 
 
 class Deployment:
@@ -108,14 +107,14 @@ class Deployment:
             self._spawn([sys.executable, "-m", "service.process.cli", "--port", str(port),
                          "--workers", str(self.workers)], self.env)
         for port in replicas:
-            _wait_ready(f"http://127.0.0.1:{port}/readyz", "mgcn-serve", self.processes)
+            _wait_ready(f"http://127.0.0.1:{port}", "mgcn-serve", self.processes)
         if not self.balancer:
             return replicas[0]
         port = free_port()
         env = {**self.env, "MGCN_BALANCER_BIND": f"127.0.0.1:{port}", "MGCN_REPLICA_1": f"127.0.0.1:{replicas[0]}",
                "MGCN_REPLICA_2": f"127.0.0.1:{replicas[1]}"}
         self._spawn(["haproxy", "-db", "-f", str(ROOT / "deploy" / "haproxy.cfg")], env)
-        _wait_ready(f"http://127.0.0.1:{port}/readyz", "haproxy", self.processes)
+        _wait_ready(f"http://127.0.0.1:{port}", "haproxy", self.processes)
         time.sleep(2)  # both replicas marked up by their health checks
         return port
 

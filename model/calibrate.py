@@ -3,7 +3,9 @@
 Without --held-out the radii come from the model's own validation split (as mgcn-export does). With it they
 come from people the model never trained on, pooled: its validation split where it did not train on it, and for
 each GROUP=PREDICTOR the windows of that group (a subject) predicted by a model of the same recipe that never
-trained on it (leave-one-subject-out runs), so the radii hold across people rather than for one.
+trained on it (leave-one-subject-out runs), so the radii hold across people rather than for one. With --carry
+they are another model's: an all-subject fit leaves nobody out to calibrate on, so it takes the radii that the
+same recipe's held-out runs calibrated for a new person.
 """
 
 from __future__ import annotations
@@ -43,6 +45,29 @@ def held_out_pair(text: str) -> tuple[str, Path]:
     return group, Path(predictor)
 
 
+def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
+    """`source`'s calibration for a model of the same recipe; refused unless it is of the same kind of forecast
+    and its scores came from people their predictors never trained on (`predicted_by`, or a validation split
+    that none of `source`'s networks trained on)."""
+    same = ("dataset", "horizon", "representation", "input_frames")
+    if any(card[key] != source[key] for key in same):
+        raise ValueError(f"{source_name} is not the same kind of model: " + ", ".join(
+            f"{key} {source[key]} against {card[key]}" for key in same if card[key] != source[key]))
+    calibration = source.get("calibration")
+    if not calibration:
+        raise ValueError(f"{source_name} has no radii")
+    spec = get_dataset(source["dataset"])
+    networks = [source["training"], *(source.get("ensemble", [])), *([source["joined"]["first_frames"]]
+                                                                    if "joined" in source else [])]
+    trained = {folder for record in networks for folder in record["data"]["folders"]}
+    held_out = "val" in spec.holdout_from.values() or not set(spec.splits["val"]) & trained
+    if "predicted_by" not in calibration and not held_out:
+        raise ValueError(f"{source_name} trained on {' '.join(spec.splits['val'])}, where its radii were "
+                         f"calibrated: they say nothing about a new person")
+    folders = " ".join(sorted(source["training"]["data"]["folders"]))
+    return calibration | {"carried_from": f"{source_name} (trained on {folders})"}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-calibrate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -50,13 +75,26 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--held-out", type=held_out_pair, nargs="+", default=[], metavar="GROUP=PREDICTOR",
                         help="recordings (a subject S1, FOLDER:ACTION, or val) and a model (.onnx or .pt) of the "
                              "same recipe that never trained on them")
+    parser.add_argument("--carry", type=Path, metavar="SOURCE.onnx",
+                        help="take SOURCE's cross-person radii instead of calibrating (an all-subject fit)")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
+    if args.carry and args.held_out:
+        parser.error("--carry takes another model's radii; --held-out calibrates new ones: give one")
     predict, about = load_predictor(args.model)
     if about["representation"] != "positions":
         raise SystemExit(f"{args.model}: radii are calibrated for joint positions; this is an "
                          f"{about['representation']} model")
     card = json.loads(args.model.with_suffix(".json").read_text())
+    if args.carry:
+        try:
+            card["calibration"] = carried_calibration(card, json.loads(args.carry.with_suffix(".json").read_text()),
+                                                      args.carry.stem)
+        except ValueError as error:
+            parser.error(str(error))
+        attach_card(args.model, card)
+        print(f"{args.model.name}: radii of {card['calibration']['carried_from']}")
+        return
     spec = get_dataset(about["dataset"])
     root = args.data_root or default_data_root()
     pairs = [(group, path) for group, path in args.held_out]

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.cards import trained_folders
 from model.cli import require_training_extras
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.evaluation import Predictor, evaluate, zero_velocity
@@ -41,9 +42,9 @@ def load_predictor(path: Path, threads: int | None = None) -> tuple[Predictor, d
         def predict(observed: np.ndarray) -> np.ndarray:
             return np.concatenate([session.run(None, {"poses": observed[i:i + 256].astype(np.float32)})[0]
                                    for i in range(0, len(observed), 256)])
-        trained = card.get("training", {}).get("data", {}).get("folders")
         return predict, {"horizon": card["horizon"], "dataset": card["dataset"], "model": card["name"],
-                         "representation": card.get("representation", "positions"), "trained_on": trained}
+                         "representation": card.get("representation", "positions"),
+                         "trained_on": trained_folders(card)}
 
     require_training_extras(f"mgcn-eval on a checkpoint ({path.name}; an exported .onnx needs no torch)")
     import torch

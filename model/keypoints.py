@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from model.cards import trained_folders
 from model.data import Sequence, default_data_root, get_dataset, load_sequences
 from model.skeleton import Skeleton
 
@@ -45,7 +46,7 @@ def training_sequences(card: dict, root: Path | None = None) -> list[Sequence]:
     """The model-frame recordings of the folders a card says its model trained on (the dataset's training split
     where it does not say)."""
     spec = get_dataset(card["dataset"])
-    folders = card.get("training", {}).get("data", {}).get("folders") or list(spec.splits["train"])
+    folders = trained_folders(card) or list(spec.splits["train"])
     return load_sequences(spec, folders, root or default_data_root())
 
 

@@ -10,12 +10,12 @@ import sys
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 import redis
 from fastapi.testclient import TestClient
 
+from mgcn_client import MotionClient
 from model.data import default_data_root
 from service.app import create_app
 from service.runtime.registry import ModelRegistry
@@ -59,15 +59,13 @@ def _start_process(models_dir: Path = BUNDLED_MODELS, port: int | None = None, h
         text=True)
     process.log_path = log.name
     base = f"http://{host}:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and process.poll() is None:
-        try:
-            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                return process, base, port
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    process.kill()
-    pytest.fail(f"server did not become ready: {Path(log.name).read_text()[-3000:]}")
+    try:
+        with MotionClient(base) as client:
+            client.wait_ready(60, poll_s=0.2, still_starting=lambda: process.poll() is None)
+        return process, base, port
+    except TimeoutError:
+        process.kill()
+        pytest.fail(f"server did not become ready: {Path(log.name).read_text()[-3000:]}")
 
 
 def _stop_process(process: subprocess.Popen) -> None:

@@ -72,10 +72,11 @@ class KeypointLayout:
         if weights.shape != (3 * len(present) + 1, 3 * len(imputed_joints)):
             raise ValueError(f"keypoint weights of shape {weights.shape}")
         position = {j: i for i, j in enumerate(joints)}
+        length = np.linalg.norm(offsets_mm, axis=1)
         bones = tuple((i, position[parents[j]]) for i, j in enumerate(joints)
-                      if parents[j] in position and np.linalg.norm(offsets_mm[j]) > 1.0)
+                      if parents[j] in position and length[j] > 1.0)
         return cls(joints, present, tuple(used_joints.index(j) for j in imputed_joints), weights, bones,
-                   np.array([np.linalg.norm(offsets_mm[joints[child]]) for child, _ in bones]))
+                   np.array([length[joints[child]] for child, _ in bones]))
 
     def fill(self, rows: np.ndarray) -> None:
         """(n, model joints, 3) model-frame poses: the imputed joints set from the present ones, in place."""

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import onnxruntime
 
+onnxruntime.disable_telemetry_events()  # once per process, on first use: a service beside a robot reports to no one
+
 
 def session_options(threads: int, allow_spinning: bool) -> onnxruntime.SessionOptions:
-    """How the service runs every model (the predictor benchmark runs them the same way). onnxruntime's usage
-    telemetry is turned off: a service beside a robot reports to no one."""
-    onnxruntime.disable_telemetry_events()
+    """How the service runs every model (the predictor benchmark runs them the same way)."""
     options = onnxruntime.SessionOptions()
     options.intra_op_num_threads = threads
     options.inter_op_num_threads = 1

@@ -15,7 +15,7 @@ from mgcn_client.replay import main as replay
 from model.data import get_dataset, load_sequences
 from service.app import WEB_DIR
 from service.core.frames import Z_UP_TO_Y_UP
-from tests.conftest import require_data, walking_poses
+from tests.conftest import free_port, require_data, walking_poses
 
 CLIP = np.array(json.loads((WEB_DIR / "clip_cmu_walking.json").read_text())["frames"], dtype=np.float32)
 
@@ -54,6 +54,17 @@ def test_sync_client_end_to_end(start_server):
     for streamed in (paced, as_fast_as_possible):
         assert_answers_in_order(streamed, due=range(9, 30), shape=(25, 25, 3))
     np.testing.assert_allclose(as_fast_as_possible[-1].frames, paced[-1].frames, atol=1e-3)
+
+
+def test_waiting_for_a_service_that_is_up_or_gone(start_server):
+    _, base, _ = start_server()
+    with MotionClient(base) as client:
+        assert 0 <= client.wait_ready(5) < 1  # up: the first answer is 200
+    with MotionClient(f"http://127.0.0.1:{free_port()}") as client:  # nothing listens there
+        started = time.monotonic()
+        with pytest.raises(TimeoutError, match="not ready after"):
+            client.wait_ready(30, still_starting=lambda: time.monotonic() - started < 0.3)
+        assert time.monotonic() - started < 5  # gave up when the server was no longer starting, not at 30 s
 
 
 def test_the_client_takes_angle_models_and_their_positions(start_server, angle_models_dir):
@@ -123,20 +134,13 @@ def test_stream_resumes_after_the_server_restarts(start_server, tmp_path):
         import os
         import subprocess
         import sys
-        import time
-
-        import httpx
 
         from service.settings import BUNDLED_MODELS
         new = subprocess.Popen([sys.executable, "-m", "service.process.cli", "--port", str(fixed_port), "--models",
                                 str(BUNDLED_MODELS)], env={**os.environ, "MGCN_THREADS": "1"},
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for _ in range(300):
-            try:
-                if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                time.sleep(0.1)
+        with MotionClient(base) as client:
+            client.wait_ready(30, poll_s=0.1)
         return new
 
     try:

@@ -40,13 +40,8 @@ def cluster(start_server, redis_server):
     balancer = subprocess.Popen([binary, "-db", "-f", str(CONFIG)], env=balancer_env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL)
     base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{base}/readyz", timeout=1).status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.1)
+    with MotionClient(base) as client:
+        client.wait_ready(20, poll_s=0.1)
     time.sleep(1.5)  # both replicas marked up by their first health checks
 
     def restart(index: int) -> None:

@@ -68,3 +68,63 @@ def test_a_held_out_predictor_that_trained_on_its_subject_is_refused(tmp_path, c
     assert refusal.value.code == 2 and "trained on S1" in capsys.readouterr().err
     card = (tmp_path / "h36m-small-t10.json").read_text()
     assert card == (BUNDLED_MODELS / "h36m-small-t10.json").read_text()  # nothing changed
+
+
+def _copy_models(folder, *names):
+    from service.settings import BUNDLED_MODELS
+
+    for name in names:
+        for suffix in (".onnx", ".json"):
+            (folder / f"{name}{suffix}").write_bytes((BUNDLED_MODELS / f"{name}{suffix}").read_bytes())
+
+
+def test_carried_radii_are_the_sources_cross_person_radii_in_the_file_and_beside_it(tmp_path):
+    import json
+
+    import onnx
+
+    from model.calibrate import main
+
+    _copy_models(tmp_path, "h36m-small-t10", "h36m-ensemble-t10")
+    main([str(tmp_path / "h36m-ensemble-t10.onnx"), "--carry", str(tmp_path / "h36m-small-t10.onnx")])
+    source = json.loads((tmp_path / "h36m-small-t10.json").read_text())["calibration"]
+    card = json.loads((tmp_path / "h36m-ensemble-t10.json").read_text())
+    embedded = json.loads({p.key: p.value for p in onnx.load(str(tmp_path / "h36m-ensemble-t10.onnx"))
+                           .metadata_props}["card"])
+    assert embedded == card
+    assert card["calibration"] == source | {"carried_from": "h36m-small-t10 (trained on S1 S6 S7 S8 S9)"}
+
+
+def test_radii_carried_from_a_model_that_left_its_validation_subject_out(tmp_path):
+    import json
+
+    from model.calibrate import main
+
+    _copy_models(tmp_path, "h36m-small-t25", "h36m-small-t25-mirrored")
+    main([str(tmp_path / "h36m-small-t25-mirrored.onnx"), "--carry", str(tmp_path / "h36m-small-t25.onnx")])
+    card = json.loads((tmp_path / "h36m-small-t25-mirrored.json").read_text())
+    assert card["calibration"]["carried_from"] == "h36m-small-t25 (trained on S1 S6 S7 S8 S9)"
+
+
+@pytest.mark.parametrize("source_trained_on, reason", [
+    (None, "horizon 10 against 25"),
+    (["S1", "S6", "S7", "S8", "S9", "S11"], "trained on S11, where its radii were calibrated"),
+])
+def test_radii_that_say_nothing_about_a_new_person_or_this_forecast_are_not_carried(tmp_path, capsys,
+                                                                                    source_trained_on, reason):
+    import json
+
+    from model.calibrate import main
+
+    source = "h36m-small-t10" if source_trained_on is None else "h36m-small-t25-mirrored"
+    _copy_models(tmp_path, "h36m-small-t25", source)
+    if source_trained_on is not None:  # a source whose S11 radii are in-sample
+        card = json.loads((tmp_path / f"{source}.json").read_text())
+        card["training"]["data"]["folders"] = source_trained_on
+        (tmp_path / f"{source}.json").write_text(json.dumps(card))
+    target = tmp_path / "h36m-small-t25.onnx"
+    before = target.with_suffix(".json").read_bytes(), target.read_bytes()
+    with pytest.raises(SystemExit) as refusal:
+        main([str(target), "--carry", str(tmp_path / f"{source}.onnx")])
+    assert refusal.value.code == 2 and reason in capsys.readouterr().err
+    assert (target.with_suffix(".json").read_bytes(), target.read_bytes()) == before

@@ -6,7 +6,7 @@ import asyncio
 import json
 import struct
 import time
-from collections.abc import AsyncIterator, Iterable, Iterator
+from collections.abc import AsyncIterator, Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
@@ -196,6 +196,22 @@ class MotionClient(_Base[httpx.Client]):
 
     def models(self) -> list[dict]:
         return _checked(self.http.get("/v1/models"))["models"]
+
+    def wait_ready(self, timeout_s: float = 60.0, poll_s: float = 0.05,
+                   still_starting: Callable[[], bool] | None = None) -> float:
+        """Seconds until `/readyz` answers 200 (a starting service answers 503 or nothing while it loads its
+        models); TimeoutError after `timeout_s`, or as soon as `still_starting()` says the server has died."""
+        started = time.monotonic()
+        while True:
+            try:
+                if self.http.get("/readyz", timeout=max(poll_s, 1.0)).status_code == 200:
+                    return time.monotonic() - started
+            except httpx.HTTPError:
+                pass
+            waited = time.monotonic() - started
+            if waited > timeout_s or (still_starting is not None and not still_starting()):
+                raise TimeoutError(f"{self.base_url} was not ready after {waited:.1f} s")
+            time.sleep(poll_s)
 
     def predict(self, window: np.ndarray, horizon: int = 10, model: str | None = None,
                 uncertainty: float | None = None):
