@@ -3,6 +3,7 @@ and PyTorch eager measured in the same run, plus optional dynamic INT8 with its 
 
     python -m bench.predictor                       # every preset and horizon, and the peer if present
     python -m bench.predictor --presets small --int8
+    python -m bench.predictor --presets --sizes feature_dim=96 feature_dim=128,gcn_blocks=3   # sizes to train
 
 Not a test: run it on an otherwise idle machine; it prints a markdown table and writes JSON
 (bench/results/predictor.json unless --json says otherwise).
@@ -30,7 +31,8 @@ from tqdm import tqdm
 from bench.records import PEERS, RESULTS, ROOT, command_line, write_json
 from model import build_model
 from model.export import export_onnx, fold_batch_norms
-from model.info import cost
+from model.info import cost, network_cost
+from model.presets import make_config
 from service.core.onnx_options import session_options
 
 BATCHES = (1, 8, 32, 64)
@@ -223,9 +225,44 @@ def bench_peer(models_dir: Path, peer_dir: Path, threads: int, repeats: int) -> 
     return rows
 
 
+def size_overrides(text: str) -> dict[str, int]:
+    """"feature_dim=128,gcn_blocks=3" -> the `small` preset's fields to change (integers)."""
+    pairs = [item.partition("=") for item in text.split(",")]
+    if any(not key or not value.isdigit() for key, _, value in pairs):
+        raise ValueError(f"{text!r} is not KEY=INTEGER[,KEY=INTEGER...]")
+    return {key: int(value) for key, _, value in pairs}
+
+
+def bench_sizes(sizes: list[str], horizons: list[int], peer_dir: Path, threads: int, repeats: int,
+                folder: Path) -> list[dict]:
+    """Batch-1 latency of untrained `small` networks with fields changed, against the peer's graph for each
+    horizon, all in one set of alternating blocks: what a size would cost before it is trained."""
+    rows = []
+    for horizon in horizons:
+        peer = session(peer_dir / PEER_GRAPHS[horizon], threads)
+        peer_input = peer.get_inputs()[0]
+        history = np.random.default_rng(0).normal(scale=0.3, size=(1, peer_input.shape[1], 66)).astype(np.float32)
+        poses = np.random.default_rng(0).normal(scale=300, size=(1, 10, 66)).astype(np.float32)
+        runs = [functools.partial(peer.run, None, {peer_input.name: history})]
+        for size in sizes:
+            path = folder / f"size-{len(runs)}-t{horizon}.onnx"
+            export_onnx(build_model("small", horizon=horizon, **size_overrides(size)).eval(), path)
+            runs.append(functools.partial(session(path, threads).run, None, {"poses": poses}))
+        peer_ms, *size_ms = paired_latencies_ms(runs, repeats)
+        for size, times in zip(sizes, size_ms):
+            size_cost = network_cost(make_config("small", horizon=horizon, **size_overrides(size)))
+            rows.append({"size": size, "horizon": horizon, "parameters": size_cost["parameters"],
+                         "mflop": size_cost["flops"] / 1e6, "p50_ms": statistics.median(times),
+                         "peer": PEER_GRAPHS[horizon], "peer_p50_ms": statistics.median(peer_ms),
+                         "ratio": statistics.median(times) / statistics.median(peer_ms)})
+    return rows
+
+
 def main() -> None:
     parser = command_line("bench.predictor", __doc__)
-    parser.add_argument("--presets", nargs="+", default=["small", "paper"])
+    parser.add_argument("--presets", nargs="*", default=["small", "paper"])
+    parser.add_argument("--sizes", nargs="*", default=[], metavar="KEY=N[,KEY=N]",
+                        help="untrained sizes of `small` timed beside the peer (needs --peer)")
     parser.add_argument("--horizons", nargs="+", type=int, default=[10, 25])
     parser.add_argument("--threads", type=int, default=os.cpu_count())
     parser.add_argument("--repeats", type=int, default=300, help="timed runs for batch-1 latency")
@@ -245,6 +282,8 @@ def main() -> None:
         rows = [bench_model(p, h, args.threads, args.repeats, Path(tmp), peak)
                 for p, h in tqdm(grid, desc="presets x horizons", unit="model")]
         int8 = bench_int8(args.models, args.threads, args.repeats, Path(tmp)) if args.int8 else []
+        sizes = bench_sizes(args.sizes, args.horizons, args.peer, args.peer_threads, args.repeats,
+                            Path(tmp)) if args.sizes else []
     peer = bench_peer(args.models, args.peer, args.peer_threads, args.repeats) if args.peer.is_dir() else []
     print("\n| preset | T | MFLOP | p50 ms | p99 ms | eager p50 ms | ORT/eager | pred/s b1 | b8 | b32 | b64 "
           "| GFLOP/s b32 | % of GEMM peak | p50 / FLOP floor | matmul-shape floor ms | p50 / shape floor |")
@@ -266,8 +305,14 @@ def main() -> None:
         print("\n| shipped model | p50 ms | peer graph | peer p50 ms | ratio (budget <= 2x) |\n|---|---|---|---|---|")
         for r in peer:
             print(f"| {r['model']} | {r['p50_ms']:.3f} | {r['peer']} | {r['peer_p50_ms']:.3f} | {r['ratio']:.2f}x |")
+    if sizes:
+        print("\n| size (of small) | T | parameters | MFLOP | p50 ms | peer graph | peer p50 ms | ratio |\n"
+              "|---|---|---|---|---|---|---|---|")
+        for r in sizes:
+            print(f"| {r['size']} | {r['horizon']} | {r['parameters'] / 1e6:.2f} M | {r['mflop']:.0f} | "
+                  f"{r['p50_ms']:.3f} | {r['peer']} | {r['peer_p50_ms']:.3f} | {r['ratio']:.2f}x |")
     write_json(args.json, {"gemm_peak_gflops": peak, "threads": args.threads, "models": rows, "int8": int8,
-                           "peer": peer})
+                           "peer": peer, "sizes": sizes})
 
 
 if __name__ == "__main__":

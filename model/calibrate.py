@@ -64,8 +64,9 @@ def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
     if "predicted_by" not in calibration and not held_out:
         raise ValueError(f"{source_name} trained on {' '.join(spec.splits['val'])}, where its radii were "
                          f"calibrated: they say nothing about a new person")
-    folders = " ".join(sorted(source["training"]["data"]["folders"]))
-    return calibration | {"carried_from": f"{source_name} (trained on {folders})"}
+    weights = source["training"].get("weights", {})
+    return calibration | {"carried_from": {"model": source_name, "trained_on": source["training"]["data"]["folders"],
+                                           "weights": weights.get("file"), "weights_sha256": weights.get("sha256")}}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -93,7 +94,8 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError as error:
             parser.error(str(error))
         attach_card(args.model, card)
-        print(f"{args.model.name}: radii of {card['calibration']['carried_from']}")
+        source = card["calibration"]["carried_from"]
+        print(f"{args.model.name}: radii of {source['model']} (trained on {' '.join(source['trained_on'])})")
         return
     spec = get_dataset(about["dataset"])
     root = args.data_root or default_data_root()

@@ -92,7 +92,10 @@ def test_carried_radii_are_the_sources_cross_person_radii_in_the_file_and_beside
     embedded = json.loads({p.key: p.value for p in onnx.load(str(tmp_path / "h36m-ensemble-t10.onnx"))
                            .metadata_props}["card"])
     assert embedded == card
-    assert card["calibration"] == source | {"carried_from": "h36m-small-t10 (trained on S1 S6 S7 S8 S9)"}
+    weights = json.loads((tmp_path / "h36m-small-t10.json").read_text())["training"]["weights"]
+    assert card["calibration"] == source | {"carried_from": {
+        "model": "h36m-small-t10", "trained_on": ["S1", "S6", "S7", "S8", "S9"], "weights": weights["file"],
+        "weights_sha256": weights["sha256"]}}
 
 
 def test_radii_carried_from_a_model_that_left_its_validation_subject_out(tmp_path):
@@ -103,7 +106,7 @@ def test_radii_carried_from_a_model_that_left_its_validation_subject_out(tmp_pat
     _copy_models(tmp_path, "h36m-small-t25", "h36m-small-t25-mirrored")
     main([str(tmp_path / "h36m-small-t25-mirrored.onnx"), "--carry", str(tmp_path / "h36m-small-t25.onnx")])
     card = json.loads((tmp_path / "h36m-small-t25-mirrored.json").read_text())
-    assert card["calibration"]["carried_from"] == "h36m-small-t25 (trained on S1 S6 S7 S8 S9)"
+    assert card["calibration"]["carried_from"]["trained_on"] == ["S1", "S6", "S7", "S8", "S9"]
 
 
 @pytest.mark.parametrize("source_trained_on, reason", [
