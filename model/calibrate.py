@@ -65,8 +65,15 @@ def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
         raise ValueError(f"{source_name} trained on {' '.join(spec.splits['val'])}, where its radii were "
                          f"calibrated: they say nothing about a new person")
     weights = source["training"].get("weights", {})
-    return calibration | {"carried_from": {"model": source_name, "trained_on": source["training"]["data"]["folders"],
-                                           "weights": weights.get("file"), "weights_sha256": weights.get("sha256")}}
+    carried = {"model": source_name, "trained_on": source["training"]["data"]["folders"],
+               "weights": weights.get("file"), "weights_sha256": weights.get("sha256")}
+    if "predicted_by" in calibration:  # the source's own file may be replaced by the model it calibrates now
+        itself = f"{source_name}.onnx ("
+        calibration = calibration | {"predicted_by": {
+            group: (f"{source_name}'s weights {carried['weights']} (sha256 {carried['weights_sha256']}) ("
+                    + label.split(" (", 1)[1]) if itself in label else label
+            for group, label in calibration["predicted_by"].items()}}
+    return calibration | {"carried_from": carried}
 
 
 def main(argv: list[str] | None = None) -> None:

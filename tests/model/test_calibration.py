@@ -93,6 +93,10 @@ def test_carried_radii_are_the_sources_cross_person_radii_in_the_file_and_beside
                            .metadata_props}["card"])
     assert embedded == card
     weights = json.loads((tmp_path / "h36m-small-t10.json").read_text())["training"]["weights"]
+    predicted_by = card["calibration"].pop("predicted_by")
+    assert predicted_by.keys() == source.pop("predicted_by").keys()
+    assert predicted_by["S11 (validation split)"] == (f"h36m-small-t10's weights {weights['file']} (sha256 "
+                                                      f"{weights['sha256']}) (trained on S1 S6 S7 S8 S9)")
     assert card["calibration"] == source | {"carried_from": {
         "model": "h36m-small-t10", "trained_on": ["S1", "S6", "S7", "S8", "S9"], "weights": weights["file"],
         "weights_sha256": weights["sha256"]}}
