@@ -86,20 +86,23 @@ def test_carried_radii_are_the_sources_cross_person_radii_in_the_file_and_beside
     from model.calibrate import main
 
     _copy_models(tmp_path, "h36m-small-t10", "h36m-ensemble-t10")
+    source_card = json.loads((tmp_path / "h36m-small-t10.json").read_text())
+    labels = source_card["calibration"]["predicted_by"]
+    labels["S11 (validation split)"] = "service/models/h36m-small-t10.onnx (trained on S1 S6 S7 S8 S9)"  # itself
+    (tmp_path / "h36m-small-t10.json").write_text(json.dumps(source_card))
     main([str(tmp_path / "h36m-ensemble-t10.onnx"), "--carry", str(tmp_path / "h36m-small-t10.onnx")])
-    source = json.loads((tmp_path / "h36m-small-t10.json").read_text())["calibration"]
     card = json.loads((tmp_path / "h36m-ensemble-t10.json").read_text())
     embedded = json.loads({p.key: p.value for p in onnx.load(str(tmp_path / "h36m-ensemble-t10.onnx"))
                            .metadata_props}["card"])
     assert embedded == card
-    weights = json.loads((tmp_path / "h36m-small-t10.json").read_text())["training"]["weights"]
+    weights = source_card["training"]["weights"]
+    source = source_card["calibration"]
     predicted_by = card["calibration"].pop("predicted_by")
-    assert predicted_by.keys() == source.pop("predicted_by").keys()
-    assert predicted_by["S11 (validation split)"] == (f"h36m-small-t10's weights {weights['file']} (sha256 "
-                                                      f"{weights['sha256']}) (trained on S1 S6 S7 S8 S9)")
+    assert predicted_by == source.pop("predicted_by") | {"S11 (validation split)": (
+        f"h36m-small-t10's weights {weights['file']} (sha256 {weights['sha256']}) (trained on S1 S6 S7 S8 S9)")}
     assert card["calibration"] == source | {"carried_from": {
-        "model": "h36m-small-t10", "trained_on": ["S1", "S6", "S7", "S8", "S9"], "weights": weights["file"],
-        "weights_sha256": weights["sha256"]}}
+        "model": "h36m-small-t10", "trained_on": source_card["training"]["data"]["folders"],
+        "weights": weights["file"], "weights_sha256": weights["sha256"]}}
 
 
 def test_radii_carried_from_a_model_that_left_its_validation_subject_out(tmp_path):

@@ -79,11 +79,12 @@ def test_a_card_says_which_subjects_and_actions_its_network_trained_on():
                                                  "actions": "all"}
     chosen = {**standard, "args": {"init": None, "train_folders": ["S1", "S11"], "actions": ["walking"]}}
     assert training_record(chosen)["data"] == {"dataset": "h36m", "folders": ["S1", "S11"], "actions": ["walking"]}
-    for card_path in BUNDLED_MODELS.glob("*.json"):  # every shipped card, and each ensemble member
+    for card_path in BUNDLED_MODELS.glob("*.json"):  # every shipped card, each ensemble member, joined network
         card = json.loads(card_path.read_text())
-        for record in [card["training"], *card.get("ensemble", [])]:
-            assert record["data"]["folders"] == (["train"] if card["dataset"] == "cmu" else
-                                                 ["S1", "S6", "S7", "S8", "S9"])
+        first = [card["joined"]["first_frames"]] if "joined" in card else []
+        for record in [card["training"], *card.get("ensemble", []), *first]:
+            standard_split = ["train"] if card["dataset"] == "cmu" else ["S1", "S6", "S7", "S8", "S9"]
+            assert record["data"]["folders"] == (record["arguments"].get("train_folders") or standard_split)
 
 
 @pytest.mark.slow
@@ -117,10 +118,11 @@ def test_mgcn_keypoints_refits_the_shipped_cards_keypoint_layout_from_its_traini
     for suffix in (".onnx", ".json"):
         shutil.copy(BUNDLED_MODELS / f"h36m-small-t10{suffix}", tmp_path / f"model{suffix}")
     keypoints([str(tmp_path / "model.onnx"), "--data-root", str(data_root)])
-    shipped = json.loads((BUNDLED_MODELS / "h36m-small-t10.json").read_text())["skeleton"]["keypoint_layouts"]
+    shipped_card = json.loads((BUNDLED_MODELS / "h36m-small-t10.json").read_text())
+    shipped = shipped_card["skeleton"]["keypoint_layouts"]
     metadata = {p.key: p.value for p in onnx.load(str(tmp_path / "model.onnx")).metadata_props}
     refitted = json.loads(metadata["card"])["skeleton"]["keypoint_layouts"]
-    assert refitted["h36m17"]["fitted_on"]["folders"] == ["S1", "S6", "S7", "S8", "S9"]
+    assert refitted["h36m17"]["fitted_on"]["folders"] == sorted(shipped_card["training"]["data"]["folders"])
     assert refitted["h36m17"]["imputed"] == [4, 5, 9, 10, 21, 22, 29, 30]
     np.testing.assert_allclose(refitted["h36m17"]["weights"], shipped["h36m17"]["weights"], atol=1e-6)
     card = ModelCard.from_json(metadata["card"], tmp_path / "model.onnx")
