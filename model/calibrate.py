@@ -15,6 +15,7 @@ import json
 from pathlib import Path
 
 from model.calibration import CALIBRATION_STRIDE, calibrate_predictors, calibrate_world
+from model.cards import validation_held_out
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
@@ -33,8 +34,8 @@ def group_sequences(spec: DatasetSpec, group: str, root: Path | None = None,
 def trained_on(spec: DatasetSpec, group: str, sequences: list[Sequence], trained: list[str]) -> bool:
     """Whether a model that trained on these folders saw the group; the validation split's files held out of
     the training folders (CMU) it never saw."""
-    if group == "val" and "val" in spec.holdout_from.values():
-        return False
+    if group == "val":
+        return not validation_held_out(spec, trained)
     return bool({s.folder for s in sequences} & set(trained))
 
 
@@ -60,8 +61,7 @@ def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
     networks = [source["training"], *(source.get("ensemble", [])), *([source["joined"]["first_frames"]]
                                                                     if "joined" in source else [])]
     trained = {folder for record in networks for folder in record["data"]["folders"]}
-    held_out = "val" in spec.holdout_from.values() or not set(spec.splits["val"]) & trained
-    if "predicted_by" not in calibration and not held_out:
+    if "predicted_by" not in calibration and not validation_held_out(spec, trained):
         raise ValueError(f"{source_name} trained on {' '.join(spec.splits['val'])}, where its radii were "
                          f"calibrated: they say nothing about a new person")
     weights = source["training"].get("weights", {})

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from model.calibration import calibrate_predictor, calibrate_world
+from model.cards import validation_held_out
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.data.sequences import Representation
@@ -262,9 +263,8 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
             raise ValueError(f"{first} was trained on {short_state['dataset']}, {checkpoint} on {state['dataset']}")
         network = JoinedForecast(short, network)
         joined = {"first_frames": _member(first, short_state), "blend_frames": BLEND_FRAMES}
-    ensemble = []
+    ensemble, loaded = [], [load_checkpoint(path) for path in members]
     if members:
-        loaded = [load_checkpoint(path) for path in members]
         for path, (_, other) in zip(members, loaded):
             if other["dataset"] != state["dataset"]:
                 raise ValueError(f"{path} was trained on {other['dataset']}, {checkpoint} on {state['dataset']}")
@@ -280,6 +280,10 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     spec = get_dataset(state["dataset"])
     sequences = validation_sequences(spec, data_root, representation)
     validation = None if sequences is None else validation_summary(network, spec, sequences)
+    if validation is not None:  # an all-subject fit's validation scores are in-sample: the card says so
+        states = [state, *([short_state] if first is not None else []), *(other for _, other in loaded)]
+        trained = {folder for s in states for folder in training_data(s)["folders"]}
+        validation["held_out"] = validation_held_out(spec, trained)
     draft = path.with_name(f".{path.name}.draft")  # the model folder only ever holds finished, carded models
     export_onnx(network, draft)
     parity = parity_error(network, draft, _parity_windows(spec, sequences, representation))

@@ -156,7 +156,8 @@ class ModelInfo(BaseModel):
                                                      "layout that has the root and hips)")
     dataset: str
     preset: str
-    accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card")
+    accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card; "
+                                 "held_out false: the model trained on that subject too (in-sample)")
     uncertainty_levels: list[float] = Field([], description="calibrated coverages; any between the first and the "
                                                             "last may be asked ([]: not calibrated)")
 

@@ -87,6 +87,16 @@ def test_a_card_says_which_subjects_and_actions_its_network_trained_on():
             assert record["data"]["folders"] == (record["arguments"].get("train_folders") or standard_split)
 
 
+def test_validation_is_held_out_unless_a_network_trained_on_its_subject():
+    from model.cards import validation_held_out
+    from model.data import get_dataset
+
+    h36m, cmu = get_dataset("h36m"), get_dataset("cmu")
+    assert validation_held_out(h36m, ["S1", "S6", "S7", "S8", "S9"])
+    assert not validation_held_out(h36m, ["S1", "S6", "S7", "S8", "S9", "S11"])  # an all-subject fit
+    assert validation_held_out(cmu, ["train"])  # CMU validates on files held out of its training folder
+
+
 @pytest.mark.slow
 def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, data_root):
     from model.export import export_checkpoint
@@ -98,6 +108,7 @@ def test_an_angle_model_exports_with_its_card_validation_and_parity(tmp_path, da
     path = export_checkpoint(checkpoint, tmp_path / "models", name="angles", data_root=data_root)
     card = json.loads(path.with_suffix(".json").read_text())
     assert card["representation"] == "expmap" and card["units"] == "rad" and "calibration" not in card
+    assert card["validation"]["folder"] == "S11" and card["validation"]["held_out"] is True
     assert card["parity_max_abs_rad"] <= 1e-4  # on real S11 windows
     assert len(card["angles"]["dims"]) == 48 and len(card["angles"]["fixed_row"]) == 99
     assert len(card["skeleton"]["offsets_mm"]) == 32 and len(card["skeleton"]["joint_names"]) == 20
