@@ -4,6 +4,7 @@ the global motion kept, scored over the 17 keypoints and (full tree) over all 32
 
     python -m bench.layouts service/models/h36m-small-t10.onnx
     python -m bench.layouts service/models/h36m-small-t10.onnx --folder S11
+    python -m bench.layouts service/models/h36m-small-t10.onnx --root-path service/models/h36m-root-path.onnx
 
 MPJPE in mm under the test protocols' windows (srnn8, 256), averaged over actions; zero velocity (the last
 observed pose held, global motion included) beside. Results go to bench/results/layouts.json, keyed by model and
@@ -23,7 +24,9 @@ from model.metrics import horizon_frames
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
 from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, from_model_frame, to_model_frame
-from service.core.onnx_options import session_options
+from service.runtime.registry import open_model
+from service.runtime.root_path import RootPathModel
+from service.settings import Settings
 
 FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
@@ -35,12 +38,14 @@ def keypoint_windows(windows: np.ndarray, card: ModelCard) -> np.ndarray:
 
 
 def answers_in_mm(session: onnxruntime.InferenceSession, card: ModelCard, observed: np.ndarray, layout: str,
-                  horizon: int) -> np.ndarray:
-    """(n, 10, joints, 3) client poses -> (n, horizon, joints, 3) answers, back in y-up mm."""
+                  horizon: int, root_path: RootPathModel | None = None) -> np.ndarray:
+    """(n, 10, joints, 3) client poses -> (n, horizon, joints, 3) answers, back in y-up mm; the root placed by
+    `root_path`, else at constant velocity."""
     fmt = FORMATS[layout]
-    rows, motions = zip(*(to_model_frame(window, fmt, card) for window in observed))
-    future = session.run(None, {"poses": np.stack(rows)})[0][:, :horizon]
-    answers = np.stack([from_model_frame(f, fmt, card, m) for f, m in zip(future, motions)])
+    rows, motions = (np.stack(part) for part in zip(*(to_model_frame(window, fmt, card) for window in observed)))
+    future = session.run(None, {"poses": rows})[0][:, :horizon]
+    paths = [None] * len(rows) if root_path is None else root_path.world_paths(rows, motions, horizon)
+    answers = np.stack([from_model_frame(f, fmt, card, m, path) for f, m, path in zip(future, motions, paths)])
     return answers if layout == "h36m32" else answers @ Z_UP_TO_Y_UP.T * 1000.0
 
 
@@ -48,10 +53,12 @@ def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.linalg.norm(predicted - truth, axis=-1).mean(axis=(0, 2))
 
 
-def study(model: Path, folder: str, threads: int = 1) -> dict:
-    session = onnxruntime.InferenceSession(str(model), session_options(threads, allow_spinning=False),
-                                           providers=["CPUExecutionProvider"])
-    card = ModelCard.from_json(session.get_modelmeta().custom_metadata_map["card"], model)
+def study(model: Path, folder: str, threads: int = 1, root_path_file: Path | None = None) -> dict:
+    settings = Settings(threads=threads)
+    session, card_dict = open_model(model, settings)
+    card = ModelCard.from_dict(card_dict, model)
+    root_path = None if root_path_file is None else RootPathModel(root_path_file, *open_model(root_path_file,
+                                                                                              settings))
     spec = get_dataset(card.dataset)
     keypoints = list(card.keypoint_layouts["h36m17"].joints)
     sequences = load_sequences(spec, [folder], representation="world")
@@ -65,14 +72,15 @@ def study(model: Path, folder: str, threads: int = 1) -> dict:
                 continue
             truth = windows[:, INPUT_FRAMES:]
             held = np.repeat(windows[:, INPUT_FRAMES - 1:INPUT_FRAMES], horizon, axis=1)
-            full = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], "h36m32", horizon)
             sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
-            from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon)
-            scores = {"h36m32 in, 17 keypoints": mpjpe(full[:, :, keypoints], truth[:, :, keypoints]),
-                      "h36m17 in (z up, m)": mpjpe(from_keypoints, truth[:, :, keypoints]),
-                      "zero velocity, 17 keypoints": mpjpe(held[:, :, keypoints], truth[:, :, keypoints]),
-                      "h36m32 in, 32 joints": mpjpe(full, truth),
+            scores = {"zero velocity, 17 keypoints": mpjpe(held[:, :, keypoints], truth[:, :, keypoints]),
                       "zero velocity, 32 joints": mpjpe(held, truth)}
+            for placed, by in (("constant velocity", None), ("root path", root_path))[:1 + (root_path is not None)]:
+                full = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], "h36m32", horizon, by)
+                from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon, by)
+                scores |= {f"h36m32 in, 17 keypoints, {placed}": mpjpe(full[:, :, keypoints], truth[:, :, keypoints]),
+                           f"h36m17 in (z up, m), {placed}": mpjpe(from_keypoints, truth[:, :, keypoints]),
+                           f"h36m32 in, 32 joints, {placed}": mpjpe(full, truth)}
             for name, per_frame in scores.items():
                 rows.setdefault(name, []).append(per_frame)
         result[protocol] = {name: {str(ms): round(float(np.mean(per_action, axis=0)[i]), 2)
@@ -94,8 +102,10 @@ def main() -> None:
     parser.add_argument("model", type=Path)
     parser.add_argument("--folder", default="S11", help="a subject folder with the global motion kept")
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--root-path", type=Path, default=None,
+                        help="a root-path model (.onnx) placing the answers, beside constant velocity")
     args = parser.parse_args()
-    result = study(args.model, args.folder, args.threads)
+    result = study(args.model, args.folder, args.threads, args.root_path)
     update_key(RESULTS / "layouts.json", f"{args.model.stem} {args.folder}", result)
     print(table(result))
 

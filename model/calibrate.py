@@ -20,6 +20,9 @@ from model.data import default_data_root, get_dataset, load_sequences, load_spli
 from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
 from model.export import attach_card
+from service.runtime.registry import open_model
+from service.runtime.root_path import RootPathModel
+from service.settings import Settings
 
 
 def group_sequences(spec: DatasetSpec, group: str, root: Path | None = None,
@@ -67,12 +70,18 @@ def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
     weights = source["training"].get("weights", {})
     carried = {"model": source_name, "trained_on": source["training"]["data"]["folders"],
                "weights": weights.get("file"), "weights_sha256": weights.get("sha256")}
-    if "predicted_by" in calibration:  # the source's own file may be replaced by the model it calibrates now
-        itself = f"{source_name}.onnx ("
-        calibration = calibration | {"predicted_by": {
+    itself = f"{source_name}.onnx ("  # the source's own file may be replaced by the model it calibrates now
+
+    def relabelled(block: dict) -> dict:
+        if "predicted_by" not in block:
+            return block
+        return block | {"predicted_by": {
             group: (f"{source_name}'s weights {carried['weights']} (sha256 {carried['weights_sha256']}) ("
                     + label.split(" (", 1)[1]) if itself in label else label
-            for group, label in calibration["predicted_by"].items()}}
+            for group, label in block["predicted_by"].items()}}
+    calibration = relabelled(calibration)
+    if "world" in calibration:
+        calibration = calibration | {"world": relabelled(calibration["world"])}
     return calibration | {"carried_from": carried}
 
 
@@ -85,10 +94,15 @@ def main(argv: list[str] | None = None) -> None:
                              "same recipe that never trained on them")
     parser.add_argument("--carry", type=Path, metavar="SOURCE.onnx",
                         help="take SOURCE's cross-person radii instead of calibrating (an all-subject fit)")
+    parser.add_argument("--root-path", type=Path, metavar="ROOT.onnx",
+                        help="a root-path model placing the world-frame forecasts (default: constant velocity)")
+    parser.add_argument("--world-only", action="store_true",
+                        help="recalibrate the world-frame radii alone, keeping the model-frame ones")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
-    if args.carry and args.held_out:
-        parser.error("--carry takes another model's radii; --held-out calibrates new ones: give one")
+    if args.carry and (args.held_out or args.world_only or args.root_path):
+        parser.error("--carry takes another model's radii; --held-out, --world-only and --root-path calibrate "
+                     "new ones: give one or the others")
     predict, about = load_predictor(args.model)
     if about["representation"] != "positions":
         raise SystemExit(f"{args.model}: radii are calibrated for joint positions; this is an "
@@ -104,6 +118,8 @@ def main(argv: list[str] | None = None) -> None:
         source = card["calibration"]["carried_from"]
         print(f"{args.model.name}: radii of {source['model']} (trained on {' '.join(source['trained_on'])})")
         return
+    if args.world_only and not card.get("calibration"):
+        parser.error(f"{args.model.name} has no radii to keep: calibrate it whole first")
     spec = get_dataset(about["dataset"])
     root = args.data_root or default_data_root()
     pairs = [(group, path) for group, path in args.held_out]
@@ -131,13 +147,22 @@ def main(argv: list[str] | None = None) -> None:
     if args.held_out:
         described = (f"{spec.name} {', '.join(sources)}, each predicted by a model that never trained on it, "
                      f"a window every {CALIBRATION_STRIDE} frames")
-    card["calibration"] = calibrate_predictors([(p, s) for p, s, _ in parts], spec, about["horizon"],
-                                               described=described)
-    card["calibration"]["world"] = calibrate_world([(p, w) for p, _, w in parts], card, about["horizon"])
-    if args.held_out:
-        card["calibration"]["predicted_by"] = sources
+    root_path = None if args.root_path is None else RootPathModel(args.root_path, *open_model(args.root_path,
+                                                                                               Settings()))
+    world = calibrate_world([(p, w) for p, _, w in parts], card, about["horizon"], root_path=root_path)
+    if args.world_only:
+        card["calibration"]["world"] = world | {"predicted_by": sources}
+    else:
+        card["calibration"] = calibrate_predictors([(p, s) for p, s, _ in parts], spec, about["horizon"],
+                                                   described=described) | {"world": world}
+        if args.held_out:
+            card["calibration"]["predicted_by"] = sources
     attach_card(args.model, card)
     calibration = card["calibration"]
+    if args.world_only:
+        print(f"{args.model.name}: world-frame radii from {', '.join(sources)} ({world['windows']} windows), the "
+              f"root placed by {world['root_path']}; model-frame radii kept")
+        return
     print(f"{args.model.name}: calibrated on {calibration['calibrated_on']} ({calibration['windows']} windows), "
           f"levels {calibration['coverages']}, strengths per frame {calibration['strengths']}")
 

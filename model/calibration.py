@@ -16,6 +16,7 @@ import numpy as np
 
 from model.windows import INPUT_FRAMES
 from service.core.uncertainty import joint_speed, model_frame_scale, world_frame_scale
+from service.runtime.root_path import RootPathModel
 
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
 SPEED_STEPS = 5  # the scale: a joint's mean speed over its last 5 observed steps ...
@@ -166,10 +167,11 @@ def calibrate_predictor(predict: Callable[[np.ndarray], np.ndarray], spec, seque
 
 
 def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: dict, world_sequences: list,
-                            horizon: int, stride: int = CALIBRATION_STRIDE) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+                            horizon: int, stride: int = CALIBRATION_STRIDE, root_path: RootPathModel | None = None
+                            ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """{sub-action: (errors (windows, horizon, full tree), scales (windows, full tree))} of the service's own
-    world transform (service.core.frames) around the model, against the recorded world positions, root extrapolation
-    included."""
+    world transform (service.core.frames) around the model, against the recorded world positions, the root's
+    path included: `root_path`'s forecast, or constant velocity without one."""
     from service.core.card import ModelCard
     from service.core.frames import PoseFormat, from_model_frame, to_model_frame
 
@@ -180,7 +182,9 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
         rows, motions = zip(*(to_model_frame(w[:INPUT_FRAMES], fmt, service_card) for w in windows))
         rows, motions = np.stack(rows), np.stack(motions)
         future = np.concatenate([predict(rows[i:i + 512]) for i in range(0, len(rows), 512)])
-        predicted = np.stack([from_model_frame(f, fmt, service_card, m) for f, m in zip(future, motions)])
+        paths = [None] * len(rows) if root_path is None else root_path.world_paths(rows, motions, horizon)
+        predicted = np.stack([from_model_frame(f, fmt, service_card, m, path)
+                              for f, m, path in zip(future, motions, paths)])
         errors = joint_errors(predicted.astype(np.float64), windows[:, INPUT_FRAMES:].astype(np.float64))
         scale = world_frame_scale(rows, motions, SPEED_STEPS, FLOOR_MM, list(service_card.used_joints),
                                   service_card.full_tree_joints)
@@ -188,11 +192,12 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
     return measured
 
 
-def calibrate_world(parts: list[Part], card: dict, horizon: int, stride: int = CALIBRATION_STRIDE) -> dict:
-    """The card's world-frame entry: full-tree radii in the world frame, root extrapolation included, from
-    every part's world-frame sequences pooled (as calibrate_predictors)."""
+def calibrate_world(parts: list[Part], card: dict, horizon: int, stride: int = CALIBRATION_STRIDE,
+                    root_path: RootPathModel | None = None) -> dict:
+    """The card's world-frame entry: full-tree radii in the world frame, the root's path included (`root_path`'s,
+    else constant velocity), from every part's world-frame sequences pooled (as calibrate_predictors)."""
     measured = [m for predict, world in parts for m in world_errors_and_scales(predict, card, world, horizon,
-                                                                               stride).values()]
+                                                                               stride, root_path).values()]
     errors = np.concatenate([e for e, _ in measured])
     scale = np.concatenate([s for _, s in measured])
     strengths = fit_strengths(errors, scale)
@@ -202,5 +207,6 @@ def calibrate_world(parts: list[Part], card: dict, horizon: int, stride: int = C
                       f"mean speed over its last {SPEED_STEPS} observed steps, 0 for joints fixed in the model "
                       f"frame, + the root's last step, mm, + {FLOOR_MM:g}) ** strength[frame]",
         "strengths": strengths.tolist(), "coverages": list(COVERAGES), "quantiles": np.round(quantiles, 4).tolist(),
-        "windows": len(errors),
+        "windows": len(errors), "root_path": "constant velocity" if root_path is None else (
+            f"{root_path.name} (trained on {' '.join(root_path.card['training']['folders'])})"),
     }

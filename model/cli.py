@@ -55,3 +55,7 @@ def keypoints() -> None:
 
 def info() -> None:
     _run("mgcn-info", "model.info", ("torch",))
+
+
+def root_path() -> None:
+    _run("mgcn-root-path", "model.root_path", ("torch", "onnx"))

@@ -31,6 +31,10 @@ class Skeleton:
     hips: tuple[int, int]  # (a, b): the vector from a to b points along +x in the rest pose
     # Subsets of the full tree that other tools produce (name -> full-tree joints, in their order)
     keypoint_layouts: dict[str, tuple[int, ...]] = field(default_factory=dict)
+    # How the exp-map files store the root's translation and rotation: "absolute" (CMU), or "per_frame" (Human3.6M,
+    # Fragkiadaki et al.'s convention: each frame's step, in the previous frame's root frame)
+    root_motion: str = "absolute"
+    feet: list[int] = field(default_factory=list)  # the joints that touch the floor (ankles, toes)
 
     @property
     def num_joints(self) -> int:
@@ -120,6 +124,8 @@ H36M = Skeleton(
                    (17, 18, 19, 20, 21)),
     s3_to_s2=((0, 1), (2, 3), (4, 5), (6, 7), (8, 9)),
     values_per_frame=99,
+    root_motion="per_frame",
+    feet=[3, 4, 8, 9],
     hips=(1, 6),
     # the 17 keypoints of 3D pose estimators (VideoPose3D, MotionBERT, MMPose's lifters): hip, right hip, knee,
     # foot, left hip, knee, foot, spine, thorax, neck/nose, head, left shoulder, elbow, wrist, right shoulder,

@@ -222,3 +222,14 @@ def stream_then_sigterm(process: subprocess.Popen, port: int, poses: np.ndarray)
                 return closed.rcvd.code if closed.rcvd else -1
 
     return asyncio.run(scenario())
+
+
+@pytest.fixture(scope="session")
+def world_walk() -> np.ndarray:
+    """S11 walking with the global motion kept (the root's steps accumulated, the floor level): frames 100-119,
+    full tree, y up, mm."""
+    from model.data import get_dataset, load_sequences
+
+    require_data("h36m", "S11")
+    sequence = load_sequences(get_dataset("h36m"), ["S11"], actions=["walking"], representation="world")[0]
+    return sequence.frames[100:120].astype(np.float64)

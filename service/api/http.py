@@ -55,6 +55,7 @@ def list_models(engine: EngineDep) -> Response:
             "mirror_average": card.mirror_average, "passes": card.passes, "joined_from": card.joined_from,
             "layouts": {layout: layout_joints(card, layout) for layout in layouts_of(card)},
             "frames": ["model", "world"] if card.representation == "positions" else ["model"],
+            "world_root_path": root_path.name if (root_path := registry.root_path_for(card)) else None,
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],

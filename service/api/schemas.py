@@ -154,6 +154,8 @@ class ModelInfo(BaseModel):
                                                          "order ('h36m17': the 17 keypoints of 3D pose estimators)")
     frames: list[str] = Field(["model"], description="frames poses may come in ('world': position models, with a "
                                                      "layout that has the root and hips)")
+    world_root_path: str | None = Field(None, description="the root-path model that predicts where a world-frame "
+                                        "answer's root goes and how it turns (None: constant velocity)")
     dataset: str
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card; "

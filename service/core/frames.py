@@ -99,6 +99,37 @@ def _rot_y(heading: np.ndarray) -> np.ndarray:
     return np.stack([c, zero, s, zero, one, zero, -s, zero, c], axis=-1).reshape(-1, 3, 3)
 
 
+def wrapped(angle: np.ndarray) -> np.ndarray:
+    """Angles in [-pi, pi)."""
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def relative_path(motion: np.ndarray, last: int) -> np.ndarray:
+    """(n, frames, 4) root xyz (mm) + heading (rad) of windows -> the same relative to each window's frame
+    `last`: the translation since then in that frame's heading, and the heading's change. What a root-path
+    model sees and predicts: the same path wherever and whichever way the person walks."""
+    reference = motion[:, last:last + 1]
+    turn = _rot_y(reference[:, 0, 3])  # p @ R(h) == R(-h) p: into the reference heading
+    translation = np.einsum("nfc,ncd->nfd", motion[..., :3] - reference[..., :3], turn)
+    return np.concatenate([translation, wrapped(motion[..., 3:] - reference[..., 3:])], axis=-1)
+
+
+def constant_velocity_path(observed_motion: np.ndarray, frames: int) -> np.ndarray:
+    """(n, >=2, 4) observed root motion -> (n, frames, 4) future root motion continuing its last step."""
+    last = observed_motion[:, -1]
+    step = last - observed_motion[:, -2] if observed_motion.shape[1] > 1 else np.zeros_like(last)
+    step[:, 3] = wrapped(step[:, 3])
+    return last[:, None] + np.arange(1, frames + 1)[None, :, None] * step[:, None]
+
+
+def absolute_path(relative: np.ndarray, last_motion: np.ndarray) -> np.ndarray:
+    """relative_path's inverse for a forecast: (n, frames, 4) relative to the last observed frame's (n, 4)
+    root xyz and heading -> (n, frames, 4) root xyz and heading in the world."""
+    turn = _rot_y(last_motion[:, 3])
+    translation = np.einsum("nfd,ncd->nfc", relative[..., :3], turn) + last_motion[:, None, :3]
+    return np.concatenate([translation, last_motion[:, None, 3:] + relative[..., 3:]], axis=-1)
+
+
 def shape_text(shape: tuple[int, ...]) -> str:
     """An array shape as the API writes shapes: (10, 22, 3) -> "[10][22][3]"; a single number: "a number"."""
     return "".join(f"[{n}]" for n in shape) or "a number"
@@ -183,10 +214,12 @@ def radius_to_client(radius: np.ndarray, fmt: PoseFormat, card: ModelCard, full_
 
 
 def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
-                     motion: np.ndarray | None = None) -> np.ndarray:
+                     motion: np.ndarray | None = None, root_path: np.ndarray | None = None) -> np.ndarray:
     """(T, joints*3) model-frame mm -> (T, joints_out, 3) in the client's units, layout and frame.
 
-    World frame: root translation and heading continue at the velocity of the last two observed frames.
+    World frame: each future frame's root translation and heading are `root_path`'s ((>=T, 4), world root xyz
+    and heading: a root-path model's forecast), else they continue at the velocity of the last two observed
+    frames of `motion`.
     """
     poses = future.reshape(len(future), card.joints, 3).astype(np.float64)
     if fmt.layout != "model":
@@ -200,12 +233,8 @@ def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
     if fmt.frame == "world":
         if motion is None or len(motion) < 1:
             raise InvalidPoses("world frame needs the observed root motion")
-        last = motion[-1]
-        velocity = motion[-1] - motion[-2] if len(motion) > 1 else np.zeros(4)
-        velocity[3] = (velocity[3] + np.pi) % (2 * np.pi) - np.pi
-        steps = np.arange(1, len(poses) + 1)[:, None]
-        root, heading = last[:3] + steps * velocity[:3], last[3] + steps[:, 0] * velocity[3]
-        poses = np.einsum("njc,ndc->njd", poses, _rot_y(heading)) + root[:, None]
+        path = constant_velocity_path(motion[None], len(poses))[0] if root_path is None else root_path[:len(poses)]
+        poses = np.einsum("njc,ndc->njd", poses, _rot_y(path[:, 3])) + path[:, None, :3]
         if fmt.up == "z":
             poses = poses @ Z_UP_TO_Y_UP
     if fmt.layout in card.keypoint_layouts:

@@ -140,9 +140,20 @@ class Engine:
         if card.representation == "expmap":
             return [self._angle_forecast(f[:horizon], fmt, card, timing) for f, timing in zip(future, timings)]
         radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
-        return [Forecast(from_model_frame(f[:horizon], fmt, card, m), None if radii is None else radii[i],
-                         timing=timing)
+        paths = self._root_paths(card, fmt, windows, motions, horizon)
+        return [Forecast(from_model_frame(f[:horizon], fmt, card, m, paths[i]),
+                         None if radii is None else radii[i], timing=timing)
                 for i, (f, m, timing) in enumerate(zip(future, motions, timings))]
+
+    def _root_paths(self, card: ModelCard, fmt: PoseFormat, windows: np.ndarray, motions: list,
+                    horizon: int) -> list[np.ndarray | None]:
+        """World-frame windows' future root paths from the skeleton's root-path model, one call for all; None
+        each (constant velocity) in the model frame or without one that covers the horizon."""
+        root_path = self.registry.root_path_for(card) if fmt.frame == "world" else None
+        if root_path is None or horizon > root_path.horizon or any(len(m) < root_path.input_frames for m in motions):
+            return [None] * len(windows)
+        observed = np.stack([m[-root_path.input_frames:] for m in motions])
+        return list(root_path.world_paths(windows, observed, horizon))
 
     @staticmethod
     def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card, timing: CallTiming) -> Forecast:

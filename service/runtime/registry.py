@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
@@ -11,24 +12,37 @@ import onnxruntime
 from service.core.card import ModelCard, ModelLoadError
 from service.core.errors import UnknownModel, UnsupportedHorizon
 from service.core.onnx_options import session_options
+from service.runtime.root_path import RootPathModel
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
 
 
+def open_model(path: Path, settings: Settings) -> tuple[onnxruntime.InferenceSession, dict]:
+    """An ONNX file's session and its parsed card, or ModelLoadError saying what is wrong with the file."""
+    options = session_options(settings.threads, settings.allow_spinning)
+    try:
+        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    except Exception as error:  # onnxruntime raises its own exception types for corrupt files
+        raise ModelLoadError(f"{path}: not a loadable ONNX model ({type(error).__name__}: {error})") from None
+    metadata = session.get_modelmeta().custom_metadata_map
+    if "card" not in metadata:
+        raise ModelLoadError(f"{path}: no model card in the file's metadata_props")
+    try:
+        card = json.loads(metadata["card"])
+    except ValueError as error:
+        raise ModelLoadError(f"{path}: invalid model card: {error}") from None
+    if not isinstance(card, dict):
+        raise ModelLoadError(f"{path}: invalid model card: not a JSON object")
+    return session, card
+
+
 class LoadedModel:
     """One ONNX model ready to predict batches; onnxruntime's run() is safe to call from many threads."""
 
-    def __init__(self, path: Path, settings: Settings) -> None:
-        options = session_options(settings.threads, settings.allow_spinning)
-        try:
-            self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        except Exception as error:  # onnxruntime raises its own exception types for corrupt files
-            raise ModelLoadError(f"{path}: not a loadable ONNX model ({type(error).__name__}: {error})") from None
-        metadata = self.session.get_modelmeta().custom_metadata_map
-        if "card" not in metadata:
-            raise ModelLoadError(f"{path}: no model card in the file's metadata_props")
-        self.card = ModelCard.from_json(metadata["card"], path)
+    def __init__(self, path: Path, session: onnxruntime.InferenceSession, card: dict) -> None:
+        self.session = session
+        self.card = ModelCard.from_dict(card, path)
         self.path = path
         inputs, outputs = self.session.get_inputs(), self.session.get_outputs()
         if [i.name for i in inputs] != ["poses"] or [o.name for o in outputs] != ["future"]:
@@ -50,10 +64,12 @@ class LoadedModel:
 
 
 class ModelRegistry:
-    """Every model of a folder, by name, with a default per horizon."""
+    """Every model of a folder, by name, with a default per horizon, and the root-path models that place
+    world-frame answers (one per skeleton)."""
 
-    def __init__(self, models: list[LoadedModel]) -> None:
+    def __init__(self, models: list[LoadedModel], root_paths: list[RootPathModel] | None = None) -> None:
         self.models = {m.card.name: m for m in models}
+        self.root_paths = {r.skeleton: r for r in root_paths or []}
         self._defaults: dict[int, LoadedModel] = {}
         # the default for a horizon: a Human3.6M position model, a joined forecast where there is one (a one-second
         # answer whose first 400 ms are the 10-frame network's, two passes), else one pass a window, what the stream
@@ -69,13 +85,30 @@ class ModelRegistry:
         paths = sorted(Path(folder).glob("*.onnx"))
         if not paths:
             raise ModelLoadError(f"{folder}: no *.onnx models in the models folder")
-        models = [LoadedModel(path, settings) for path in paths]
-        names = [m.card.name for m in models]
+        models, root_paths = [], []
+        for path in paths:
+            session, card = open_model(path, settings)
+            if card.get("kind") == "root_path":
+                root_paths.append(RootPathModel(path, session, card))
+            else:
+                models.append(LoadedModel(path, session, card))
+        if not models:
+            raise ModelLoadError(f"{folder}: no pose models in the models folder")
+        names = [m.card.name for m in models] + [r.name for r in root_paths]
         if len(set(names)) != len(names):
             raise ModelLoadError(f"{folder}: two model files declare the same model name")
+        if len({r.skeleton for r in root_paths}) != len(root_paths):
+            raise ModelLoadError(f"{folder}: two root-path models for one skeleton")
         for model in models:
             log.info("loaded model", extra={"model": model.card.name, "path": str(model.path)})
-        return cls(models)
+        for root_path in root_paths:
+            log.info("loaded root-path model", extra={"model": root_path.name, "path": str(root_path.path)})
+        return cls(models, root_paths)
+
+    def root_path_for(self, card: ModelCard) -> RootPathModel | None:
+        """The root-path model that places a pose model's world-frame answers, where one fits its joints."""
+        root_path = self.root_paths.get(card.skeleton)
+        return root_path if root_path is not None and root_path.nodes == card.nodes else None
 
     def resolve(self, name: str | None, horizon: int | None) -> LoadedModel:
         """The named model, or the default one for the horizon (a longer model serves a shorter horizon)."""

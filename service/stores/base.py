@@ -16,7 +16,7 @@ from service.core.card import ModelCard
 from service.core.frames import PoseFormat
 from service.core.online import OnlineRadii
 
-WORLD_ROWS = 2  # root xyz + heading of the latest two frames: enough to extrapolate at constant velocity
+WORLD_ROWS = 10  # root xyz + heading of a window's frames: what a root-path model reads (constant velocity: 2)
 
 
 def new_session_id() -> str:
@@ -50,7 +50,7 @@ class SessionView:
     count: int  # poses received since creation
     input_frames: int
     window: np.ndarray | None  # (input_frames, joints*3) float32 once full, else None
-    world: np.ndarray | None  # (<=2, 4) latest root xyz + heading, world frame only
+    world: np.ndarray | None  # (<=WORLD_ROWS, 4) latest root xyz + heading, world frame only
     online: OnlineRadii | None = None  # the radii's online state, when the session asked for an uncertainty
 
     @property

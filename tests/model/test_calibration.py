@@ -138,3 +138,21 @@ def test_radii_that_say_nothing_about_a_new_person_or_this_forecast_are_not_carr
         main([str(target), "--carry", str(tmp_path / f"{source}.onnx")])
     assert refusal.value.code == 2 and reason in capsys.readouterr().err
     assert (target.with_suffix(".json").read_bytes(), target.read_bytes()) == before
+
+
+@pytest.mark.slow
+def test_world_only_recalibration_keeps_the_model_frame_radii_and_names_the_root_path(tmp_path, data_root):
+    import json
+
+    from model.calibrate import main
+    from service.settings import BUNDLED_MODELS
+
+    _copy_models(tmp_path, "h36m-small-t25", "h36m-root-path")
+    before = json.loads((tmp_path / "h36m-small-t25.json").read_text())["calibration"]
+    main([str(tmp_path / "h36m-small-t25.onnx"), "--world-only", "--root-path",
+          str(BUNDLED_MODELS / "h36m-root-path.onnx"), "--data-root", str(data_root)])
+    after = json.loads((tmp_path / "h36m-small-t25.json").read_text())["calibration"]
+    assert {k: v for k, v in after.items() if k != "world"} == {k: v for k, v in before.items() if k != "world"}
+    assert after["world"]["root_path"].startswith("h36m-root-path (trained on S1") and after["world"]["windows"] > 1000
+    assert after["world"]["predicted_by"] == {"S11 (validation split)": f"{tmp_path / 'h36m-small-t25.onnx'} "
+                                                                       f"(trained on S1 S6 S7 S8 S9)"}

@@ -112,3 +112,19 @@ def test_angle_data_moves_only_in_the_angle_nodes(data_root, dataset, split):
     fixed = np.delete(rows, dims, axis=1)
     assert np.abs(fixed).max() < 1e-4
     assert (rows[:, dims].std(axis=0) > 1e-4).all()
+
+
+def test_human36m_world_recordings_walk_on_a_level_floor(data_root):
+    """The files store each frame's root step (Fragkiadaki et al.'s convention): accumulated and levelled, a
+    walk moves at walking speed over a flat floor, with the model frame's body on it."""
+    spec = get_dataset("h36m")
+    world = load_sequences(spec, ["S11"], data_root, actions=["walking"], representation="world")[0].frames
+    body = load_sequences(spec, ["S11"], data_root, actions=["walking"])[0].frames
+    speed = np.linalg.norm(np.diff(world[:, 0, [0, 2]], axis=0), axis=1) * 25 / 1000
+    assert 0.8 < np.median(speed) < 1.6  # m/s
+    lowest_foot = world[:, [3, 4, 8, 9], 1].min(axis=1)
+    assert np.percentile(lowest_foot, 95) - np.percentile(lowest_foot, 5) < 50  # mm: the floor is level
+    assert np.ptp(world[:, 0, 1]) < 150  # the hips bob, they do not climb
+    for joint, parent in ((2, 1), (13, 12), (19, 18)):  # the same bones as the model frame's
+        np.testing.assert_allclose(np.linalg.norm(world[:, joint] - world[:, parent], axis=1),
+                                   np.linalg.norm(body[:, joint] - body[:, parent], axis=1), atol=1e-2)

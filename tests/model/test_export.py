@@ -81,9 +81,13 @@ def test_a_card_says_which_subjects_and_actions_its_network_trained_on():
     assert training_record(chosen)["data"] == {"dataset": "h36m", "folders": ["S1", "S11"], "actions": ["walking"]}
     for card_path in BUNDLED_MODELS.glob("*.json"):  # every shipped card, each ensemble member, joined network
         card = json.loads(card_path.read_text())
+        standard_split = ["train"] if card["dataset"] == "cmu" else ["S1", "S6", "S7", "S8", "S9"]
+        if card.get("kind") == "root_path":
+            training = card["training"]
+            assert training["folders"] == (training["arguments"]["train_folders"] or standard_split)
+            continue
         first = [card["joined"]["first_frames"]] if "joined" in card else []
         for record in [card["training"], *card.get("ensemble", []), *first]:
-            standard_split = ["train"] if card["dataset"] == "cmu" else ["S1", "S6", "S7", "S8", "S9"]
             assert record["data"]["folders"] == (record["arguments"].get("train_folders") or standard_split)
 
 

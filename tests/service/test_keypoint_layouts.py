@@ -6,25 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from model.data import get_dataset, load_sequences
 from model.data.sequences import Sequence
 from model.keypoints import fit_layout
 from model.skeleton import H36M
 from service.core.card import ModelCard, ModelLoadError
 from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, _rot_y, to_model_frame
 from service.settings import BUNDLED_MODELS
-from tests.conftest import require_data
 
 KEYPOINTS = [0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27]
 WORLD = {"layout": "h36m17", "frame": "world", "up": "z", "units": "m"}
-
-
-@pytest.fixture(scope="module")
-def world_walk() -> np.ndarray:
-    """20 frames of S11 walking with the global motion kept: full tree, y up, mm."""
-    require_data("h36m", "S11")
-    sequence = load_sequences(get_dataset("h36m"), ["S11"], actions=["walking"], representation="world")[0]
-    return sequence.frames[100:120].astype(np.float64)
 
 
 def ros_keypoints(world: np.ndarray) -> np.ndarray:

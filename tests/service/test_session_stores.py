@@ -76,7 +76,7 @@ def test_the_window_slides_and_keeps_the_newest_poses(make_store, registry):
 
 def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_store, registry):
     """15 poses at once, and 3 then 12: the window is exactly the newest 10, oldest first (the world motion
-    likewise its newest 2 rows)."""
+    likewise its newest 10 rows)."""
     model = registry.models["h36m-small-t10"]
     poses = rows(15)
     assert len(np.unique(poses, axis=0)) == 15  # every pose tells where it came from
@@ -88,7 +88,7 @@ def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_st
         view = await store.append(at_once, poses, motion)
         assert view.count == 15 and view.buffered == 10
         np.testing.assert_array_equal(view.window, poses[5:])
-        np.testing.assert_array_equal(view.world, motion[-2:])
+        np.testing.assert_array_equal(view.world, motion[-10:])
         np.testing.assert_array_equal((await store.get(at_once)).window, poses[5:])
 
         onto_three = (await store.create(model.card, 10, PoseFormat())).meta.session_id
@@ -97,7 +97,7 @@ def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_st
         view = await store.append(onto_three, poses[3:], motion[3:])
         assert view.count == 15
         np.testing.assert_array_equal(view.window, poses[5:])
-        np.testing.assert_array_equal(view.world, motion[-2:])
+        np.testing.assert_array_equal(view.world, motion[-10:])
         view = await store.append(onto_three, poses[:1], None)  # and it slides on from there
         np.testing.assert_array_equal(view.window, np.concatenate([poses[6:], poses[:1]]))
 
@@ -105,9 +105,10 @@ def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_st
 
 
 def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_models_dir):
-    from service.runtime.registry import LoadedModel
+    from service.runtime.registry import LoadedModel, open_model
 
-    model = LoadedModel(angle_models_dir / "h36m-fresh-expmap-t10.onnx", make_settings())
+    path = angle_models_dir / "h36m-fresh-expmap-t10.onnx"
+    model = LoadedModel(path, *open_model(path, make_settings()))
     fmt = PoseFormat(layout="h36m_expmap", output="both")
 
     async def scenario() -> None:
@@ -135,14 +136,15 @@ def test_a_session_keeps_its_whole_pose_format(make_store, registry, layout):
     make_store.run(scenario)
 
 
-def test_world_motion_keeps_the_last_two_frames(make_store, registry):
+def test_world_motion_keeps_a_windows_worth_of_frames(make_store, registry):
     async def scenario() -> None:
         store = make_store()
         session_id = (await store.create(registry.models["h36m-small-t10"].card, 10, PoseFormat())).meta.session_id
-        motion = np.arange(20, dtype=np.float64).reshape(5, 4)
-        await store.append(session_id, rows(3), motion[:3])
-        view = await store.append(session_id, rows(2, seed=1), motion[3:])
-        np.testing.assert_array_equal(view.world, motion[3:])
+        motion = np.arange(56, dtype=np.float64).reshape(14, 4)
+        view = await store.append(session_id, rows(5), motion[:5])
+        np.testing.assert_array_equal(view.world, motion[:5])  # what has come so far
+        view = await store.append(session_id, rows(9, seed=1), motion[5:])
+        np.testing.assert_array_equal(view.world, motion[-10:])  # what a root-path model reads
 
     make_store.run(scenario)
 
