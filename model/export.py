@@ -210,7 +210,8 @@ def make_card(name: str, network: Network, state: dict, validation: dict | None,
         "horizon": config.horizon,
         "fps": FPS,
         "units": UNITS[representation],
-        "frame": "root-relative, global translation and heading removed",
+        "frame": FRAMES[pose_frame(state)],
+        "pose_frame": pose_frame(state),
         "preset": state.get("preset", "custom"),
         "config": config.to_dict(),
         "dataset": state["dataset"],
@@ -218,6 +219,16 @@ def make_card(name: str, network: Network, state: dict, validation: dict | None,
         "validation": validation,
         f"parity_max_abs_{UNITS[representation]}": parity,
     }
+
+
+FRAMES = {"model": "root-relative, global translation and root rotation removed",
+          "upright": "upright: each frame's root translation and heading removed, the body's tilt kept (world-frame "
+                     "requests)"}
+
+
+def pose_frame(state: dict) -> str:
+    """The frame a run's positions were in (mgcn-train --frame): "model" or "upright"."""
+    return str(state.get("args", {}).get("frame", "model"))
 
 
 def validation_sequences(spec: DatasetSpec, root: Path | None,
@@ -278,7 +289,8 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"{name}.onnx"
     spec = get_dataset(state["dataset"])
-    sequences = validation_sequences(spec, data_root, representation)
+    data = "upright" if pose_frame(state) == "upright" else representation
+    sequences = validation_sequences(spec, data_root, data)
     validation = None if sequences is None else validation_summary(network, spec, sequences)
     if validation is not None:  # an all-subject fit's validation scores are in-sample: the card says so
         states = [state, *([short_state] if first is not None else []), *(other for _, other in loaded)]

@@ -43,11 +43,12 @@ def fit_layouts(skeleton: Skeleton, sequences: list[Sequence]) -> dict:
 
 
 def training_sequences(card: dict, root: Path | None = None) -> list[Sequence]:
-    """The model-frame recordings of the folders a card says its model trained on (the dataset's training split
-    where it does not say)."""
+    """The recordings, in the model's frame (upright for an upright model), of the folders a card says it trained
+    on (the dataset's training split where it does not say)."""
     spec = get_dataset(card["dataset"])
     folders = trained_folders(card) or list(spec.splits["train"])
-    return load_sequences(spec, folders, root or default_data_root())
+    frame = "upright" if card.get("pose_frame") == "upright" else "positions"
+    return load_sequences(spec, folders, root or default_data_root(), representation=frame)
 
 
 def main(argv: list[str] | None = None) -> None:

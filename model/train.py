@@ -58,6 +58,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--preset", choices=sorted(PRESETS), default="small")
     parser.add_argument("--representation", choices=["positions", "expmap"], default="positions",
                         help="joint positions (MPJPE loss) or joint angles as exp-maps (the paper's MAE loss)")
+    parser.add_argument("--frame", choices=["model", "upright"], default="model",
+                        help="positions in the model frame (the root's whole rotation removed) or upright (each "
+                             "frame's root translation and heading removed, tilt kept: world-frame requests)")
     parser.add_argument("--override", action="append", default=[], metavar="FIELD=VALUE",
                         help="config override, e.g. stm=mean, cross_scale=false, decoder=parallel")
     parser.add_argument("--epochs", type=int, default=None,
@@ -145,10 +148,10 @@ def _parse_override(text: str) -> tuple[str, object]:
 # What a resumed run takes from its checkpoint, so that it goes on with the recipe it started with (the network
 # itself comes from the checkpoint's config; its preset arguments are restored so that the run's record, and the
 # card of a model exported from it, say how it was made).
-RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "override", "batch_size", "lr", "schedule", "lr_decay",
-                     "decay_every", "clip", "weight_decay", "velocity_weight", "observed_weight", "reverse", "mirror",
-                     "ema", "stride", "phases", "speed", "actions", "train_folders", "seed", "teacher",
-                     "teacher_weight")
+RESUMED_ARGUMENTS = ("dataset", "horizon", "representation", "frame", "override", "batch_size", "lr", "schedule",
+                     "lr_decay", "decay_every", "clip", "weight_decay", "velocity_weight", "observed_weight",
+                     "reverse", "mirror", "ema", "stride", "phases", "speed", "actions", "train_folders", "seed",
+                     "teacher", "teacher_weight")
 
 
 def restore_recipe(args: argparse.Namespace, saved: dict) -> None:
@@ -269,7 +272,7 @@ def _sequences(args: argparse.Namespace, spec: DatasetSpec, representation: str)
         return (load_split(spec, "train", root, args.actions, representation, args.phases),
                 load_split(spec, "val", root, representation=representation))
     if representation != "positions":
-        raise SystemExit("the data cache holds positions; train an angle model from the raw data")
+        raise SystemExit(f"the data cache holds model-frame positions; train {representation} from the raw data")
     if cached_dataset(args.data_cache) != spec.name:
         raise SystemExit(f"{args.data_cache} caches {cached_dataset(args.data_cache)}, not {spec.name}")
     if args.phases != 1:
@@ -381,7 +384,10 @@ class Run:
             raise SystemExit("mirroring is defined for positions only; give --mirror 0 for an angle model")
         if representation == "expmap" and args.speed:
             raise SystemExit("a speed range interpolates positions; give --speed 0 for an angle model")
-        train_sequences, self.val_sequences = _sequences(args, spec, representation)
+        if args.frame == "upright" and representation != "positions":
+            raise SystemExit("--frame upright is for position models")
+        data = "upright" if args.frame == "upright" else representation
+        train_sequences, self.val_sequences = _sequences(args, spec, data)
         args.out.mkdir(parents=True, exist_ok=True)  # only once the data is there: a failed start leaves nothing
         if state is None:
             self.log_path.unlink(missing_ok=True)

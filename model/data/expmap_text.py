@@ -101,3 +101,12 @@ def rows_to_world_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: in
 def load_positions(path: Path, skeleton: Skeleton) -> np.ndarray:
     """One exp-map file -> (frames, joints, 3) float32 positions in mm at 25 fps."""
     return rows_to_positions(read_rows(path, skeleton.values_per_frame), skeleton)
+
+
+def rows_to_upright_positions(rows: np.ndarray, skeleton: Skeleton, frame_step: int = FRAME_STEP) -> np.ndarray:
+    """The world-frame poses with each frame's root translation and heading removed and the body's tilt kept: what
+    the service hands a model for a world-frame request (`service.core.frames.upright`)."""
+    from service.core.frames import upright
+
+    return upright(rows_to_world_positions(rows, skeleton, frame_step).astype(np.float64),
+                   skeleton.hips)[0].astype(np.float32)

@@ -10,7 +10,14 @@ from typing import Literal
 
 import numpy as np
 
-from model.data.expmap_text import FRAME_STEP, read_rows, rows_to_angles, rows_to_positions, rows_to_world_positions
+from model.data.expmap_text import (
+    FRAME_STEP,
+    read_rows,
+    rows_to_angles,
+    rows_to_positions,
+    rows_to_upright_positions,
+    rows_to_world_positions,
+)
 from model.skeleton import CMU, H36M, Skeleton
 
 log = logging.getLogger(__name__)
@@ -63,10 +70,11 @@ DATASETS: dict[str, DatasetSpec] = {
 }
 
 
-Representation = Literal["positions", "expmap", "world"]  # world: positions with the global motion kept
+# world: positions with the global motion kept; upright: those with each frame's root and heading removed, tilt kept
+Representation = Literal["positions", "expmap", "world", "upright"]
 # 50 fps exp-map rows -> one 25 fps sampling of them, per representation
 CONVERTERS = {"positions": rows_to_positions, "expmap": lambda rows, skeleton: rows_to_angles(rows),
-              "world": rows_to_world_positions}
+              "world": rows_to_world_positions, "upright": rows_to_upright_positions}
 
 
 @dataclass(frozen=True)

@@ -56,12 +56,14 @@ def list_models(engine: EngineDep) -> Response:
             "layouts": {layout: layout_joints(card, layout) for layout in layouts_of(card)},
             "frames": ["model", "world"] if card.representation == "positions" else ["model"],
             "world_root_path": root_path.name if (root_path := registry.root_path_for(card)) else None,
+            "pose_frame": card.pose_frame,
             "dataset": card.dataset, "preset": card.preset,
             "accuracy": card.validation,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],
         })
     defaults = {str(h): registry.resolve(None, h).card.name for h in registry.horizons()}
-    return json_response({"models": models, "default_by_horizon": defaults})
+    world = {str(h): name for h, name in registry.world_defaults().items()}
+    return json_response({"models": models, "default_by_horizon": defaults, "world_default_by_horizon": world})
 
 
 async def _predict(engine: Engine, body: PredictRequest | PredictBatchRequest,

@@ -154,6 +154,9 @@ class ModelInfo(BaseModel):
                                                          "order ('h36m17': the 17 keypoints of 3D pose estimators)")
     frames: list[str] = Field(["model"], description="frames poses may come in ('world': position models, with a "
                                                      "layout that has the root and hips)")
+    pose_frame: str = Field("model", description="the frame the network trained in: 'model' (the root's whole "
+                            "rotation removed) or 'upright' (each frame's heading removed, the body's tilt kept; "
+                            "world-frame requests' default)")
     world_root_path: str | None = Field(None, description="the root-path model that predicts where a world-frame "
                                         "answer's root goes and how it turns (None: constant velocity)")
     dataset: str
@@ -167,6 +170,7 @@ class ModelInfo(BaseModel):
 class ModelList(BaseModel):
     models: list[ModelInfo]
     default_by_horizon: dict[str, str]
+    world_default_by_horizon: dict[str, str] = Field({}, description="the default for world-frame requests")
 
 
 class Health(BaseModel):

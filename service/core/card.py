@@ -119,6 +119,7 @@ class ModelCard:
     passes: int = 1  # network passes a window (mirror averaging, ensembles): a default is a one-pass model ...
     joined_from: str | None = None  # ... or a joined forecast: the shorter network whose frames open it
     keypoint_layouts: dict[str, KeypointLayout] = field(default_factory=dict)  # position models' other layouts
+    pose_frame: str = "model"  # the frame it trained in: "model", or "upright" (tilt kept: world-frame requests)
     full_tree_names: tuple[str, ...] = ()
 
     @property
@@ -181,7 +182,10 @@ class ModelCard:
                 mirror_average=bool(card.get("mirror_average", False)),
                 passes=int(card.get("passes", 2 if card.get("mirror_average") else 1)),
                 joined_from=str(card["joined"]["first_frames"]["checkpoint"]) if card.get("joined") else None,
+                pose_frame=str(card.get("pose_frame", "model")),
             )
+            if result.pose_frame not in ("model", "upright"):
+                raise ValueError(f"pose_frame {result.pose_frame!r}, expected 'model' or 'upright'")
             if skeleton.get("keypoint_layouts"):
                 used = result.used_joints
                 if result.representation != "positions":

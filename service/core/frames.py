@@ -173,18 +173,23 @@ def to_model_frame(poses: np.ndarray, fmt: PoseFormat, card: ModelCard) -> tuple
     if fmt.frame == "world":
         if fmt.up == "z":
             mm = mm @ Z_UP_TO_Y_UP.T
-        root_joint, (hip_a, hip_b) = 0, card.hips
-        root = mm[:, root_joint]
-        hips = mm[:, hip_b] - mm[:, hip_a]
-        heading = np.arctan2(-hips[:, 2], hips[:, 0])
-        mm = np.einsum("njc,ncd->njd", mm - root[:, None], _rot_y(heading))  # p @ R(h) == R(-h) p
-        motion = np.concatenate([root, heading[:, None]], axis=1)
+        mm, motion = upright(mm, card.hips)
         check_values(mm, MAX_MODEL_FRAME_MM)
     if fmt.layout != "model":
         mm = mm[:, list(card.used_joints)]
     if keypoints is not None:
         keypoints.fill(mm)
     return mm.reshape(len(mm), -1).astype(np.float32), motion
+
+
+def upright(world_mm: np.ndarray, hips: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(n, full tree, 3) y-up world poses -> (each frame with its root translation and heading removed, the body's
+    tilt kept; (n, 4) root xyz and heading), heading being the direction of the hips (a to b) about y."""
+    root = world_mm[:, 0]
+    across = world_mm[:, hips[1]] - world_mm[:, hips[0]]
+    heading = np.arctan2(-across[:, 2], across[:, 0])
+    poses = np.einsum("njc,ncd->njd", world_mm - root[:, None], _rot_y(heading))  # p @ R(h) == R(-h) p
+    return poses, np.concatenate([root, heading[:, None]], axis=1)
 
 
 def check_bones(mm: np.ndarray, keypoints: KeypointLayout, units: str) -> None:

@@ -72,7 +72,7 @@ class Engine:
                 uncertainty: float | None = None) -> tuple[LoadedModel, int]:
         """The model for a request and the horizon it will answer; the pose format (and the coverage asked,
         if any) must fit the model."""
-        model = self.registry.resolve(name, horizon)
+        model = self.registry.resolve(name, horizon, world=fmt.frame == "world")
         fmt.check(model.card)
         if uncertainty is not None:
             calibration = model.card.calibration

@@ -71,13 +71,18 @@ class ModelRegistry:
         self.models = {m.card.name: m for m in models}
         self.root_paths = {r.skeleton: r for r in root_paths or []}
         self._defaults: dict[int, LoadedModel] = {}
+        self._world_defaults: dict[int, LoadedModel] = {}
         # the default for a horizon: a Human3.6M position model, a joined forecast where there is one (a one-second
         # answer whose first 400 ms are the 10-frame network's, two passes), else one pass a window, what the stream
         # capacity is sized for (angle models, and mirror-averaged or ensemble ones at several passes a window, are
-        # asked for by name)
+        # asked for by name); world-frame requests get an upright model (trained with the body's tilt) where one
+        # serves the horizon, model-frame requests a model-frame one
         for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.skeleton != "h36m",
                                                    m.card.joined_from is None, m.card.passes, m.card.name)):
-            self._defaults.setdefault(model.card.horizon, model)
+            if model.card.pose_frame == "upright":
+                self._world_defaults.setdefault(model.card.horizon, model)
+            else:
+                self._defaults.setdefault(model.card.horizon, model)
 
     @classmethod
     def load(cls, settings: Settings) -> ModelRegistry:
@@ -110,8 +115,11 @@ class ModelRegistry:
         root_path = self.root_paths.get(card.skeleton)
         return root_path if root_path is not None and root_path.nodes == card.nodes else None
 
-    def resolve(self, name: str | None, horizon: int | None) -> LoadedModel:
-        """The named model, or the default one for the horizon (a longer model serves a shorter horizon)."""
+    def resolve(self, name: str | None, horizon: int | None, world: bool = False) -> LoadedModel:
+        """The named model, or the default one for the horizon (a longer model serves a shorter horizon); for a
+        world-frame request the upright default of that horizon where there is one."""
+        if name is None and world and (horizon or min(self._defaults)) in self._world_defaults:
+            return self._world_defaults[horizon or min(self._defaults)]
         if name is not None:
             if name not in self.models:
                 raise UnknownModel(f"no model named {name!r}", {"models": sorted(self.models)})
@@ -132,6 +140,10 @@ class ModelRegistry:
     def horizons(self) -> list[int]:
         """The horizons the service serves: those of its default models."""
         return sorted(self._defaults)
+
+    def world_defaults(self) -> dict[int, str]:
+        """Each horizon's default for world-frame requests."""
+        return {h: self.resolve(None, h, world=True).card.name for h in self.horizons()}
 
     def horizons_of(self, model: LoadedModel) -> list[int]:
         """The horizons `model` serves: the service's horizons up to its own, and its own (a longer model

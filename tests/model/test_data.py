@@ -128,3 +128,15 @@ def test_human36m_world_recordings_walk_on_a_level_floor(data_root):
     for joint, parent in ((2, 1), (13, 12), (19, 18)):  # the same bones as the model frame's
         np.testing.assert_allclose(np.linalg.norm(world[:, joint] - world[:, parent], axis=1),
                                    np.linalg.norm(body[:, joint] - body[:, parent], axis=1), atol=1e-2)
+
+
+def test_upright_recordings_keep_the_tilt_and_remove_each_frames_root_and_heading(data_root):
+    """What a world-frame request hands the model: root at the origin and hips across +x in every frame, the
+    body's lean kept (the model frame's hips are level; upright ones tilt as the pelvis does)."""
+    spec = get_dataset("h36m")
+    upright = load_sequences(spec, ["S11"], data_root, actions=["sitting"], representation="upright")[0].frames
+    np.testing.assert_allclose(upright[:, 0], 0.0, atol=1e-3)
+    across = upright[:, 6] - upright[:, 1]
+    np.testing.assert_allclose(across[:, 2], 0.0, atol=1e-2)  # no heading left
+    assert (across[:, 0] > 0).all()
+    assert np.percentile(np.abs(across[:, 1]), 90) > 5.0  # mm of roll: the pelvis tilts, unlike the model frame

@@ -1,6 +1,7 @@
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from service.core.card import ModelLoadError
@@ -67,3 +68,52 @@ def test_a_model_of_several_passes_is_asked_for_by_name_and_never_a_default(tmp_
     assert registry.models["h36m-small-t25"].card.passes == 1
     assert registry.resolve(None, 25).card.name == "h36m-small-t25"
     assert registry.resolve("h36m-a-several", 10).card.name == "h36m-a-several"
+
+
+def _with_card(source, target, name: str, **fields) -> None:
+    """A copy of a model file whose card is changed: how a model of another frame is routed, not what it predicts."""
+    import onnx
+
+    model = onnx.load(str(source))
+    entry = next(p for p in model.metadata_props if p.key == "card")
+    card = json.loads(entry.value) | {"name": name, **fields}
+    entry.value = json.dumps(card)
+    for p in model.metadata_props:
+        if p.key == "name":
+            p.value = name
+    onnx.save(model, str(target))
+
+
+def test_world_frame_requests_get_the_upright_default_and_model_frame_ones_the_model_frame_default(tmp_path,
+                                                                                                   models_dir):
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from tests.conftest import walking_poses
+
+    shutil.copy(models_dir / "h36m-small-t10.onnx", tmp_path / "h36m-small-t10.onnx")
+    _with_card(models_dir / "h36m-small-t10.onnx", tmp_path / "h36m-upright-t10.onnx", "h36m-upright-t10",
+               pose_frame="upright")
+    registry = ModelRegistry.load(make_settings(models_dir=tmp_path))
+    assert registry.resolve(None, 10).card.name == "h36m-small-t10"
+    assert registry.resolve(None, 10, world=True).card.name == "h36m-upright-t10"
+    assert registry.resolve("h36m-small-t10", 10, world=True).card.name == "h36m-small-t10"  # named wins
+    full = np.zeros((10, 32, 3))
+    full[:, list(registry.models["h36m-small-t10"].card.used_joints)] = walking_poses() + [0.0, 900.0, 0.0]
+    with TestClient(create_app(make_settings(models_dir=tmp_path))) as client:
+        listed = client.get("/v1/models").json()
+        assert listed["default_by_horizon"] == {"10": "h36m-small-t10"}
+        assert listed["world_default_by_horizon"] == {"10": "h36m-upright-t10"}
+        assert {m["name"]: m["pose_frame"] for m in listed["models"]} == {"h36m-small-t10": "model",
+                                                                          "h36m-upright-t10": "upright"}
+        world = client.post("/v1/predict", json={"poses": full.tolist(), "layout": "h36m32", "frame": "world"})
+        model = client.post("/v1/predict", json={"poses": walking_poses().tolist()})
+        assert world.json()["model"] == "h36m-upright-t10" and model.json()["model"] == "h36m-small-t10"
+        session = client.post("/v1/sessions", json={"layout": "h36m32", "frame": "world"}).json()
+        assert session["model"] == "h36m-upright-t10"
+
+
+def test_a_card_of_an_unknown_pose_frame_is_refused(tmp_path, models_dir):
+    _with_card(models_dir / "h36m-small-t10.onnx", tmp_path / "odd.onnx", "odd", pose_frame="sideways")
+    with pytest.raises(ModelLoadError, match="pose_frame 'sideways'"):
+        ModelRegistry.load(make_settings(models_dir=tmp_path))
