@@ -34,7 +34,7 @@ def with_filled_in_joints(world: np.ndarray, card) -> np.ndarray:
 
 
 def test_a_z_up_keypoint_window_in_metres_answers_the_y_up_full_tree_answer(client, registry, world_walk):
-    card = registry.resolve(None, 10).card
+    card = registry.resolve(None, 10, world=True).card  # the model that answers both: its keypoint layout fills in
     window = world_walk[:10]
     full = client.post("/v1/predict", json={"poses": with_filled_in_joints(window, card).tolist(), "horizon": 10,
                                             "layout": "h36m32", "frame": "world", "uncertainty": 0.9})
