@@ -24,9 +24,8 @@ from model.metrics import horizon_frames
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
 from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, from_model_frame, to_model_frame
-from service.runtime.registry import open_model
-from service.runtime.root_path import RootPathModel
-from service.settings import Settings
+from service.core.onnx_options import open_model
+from service.core.root_path import RootPathModel
 
 FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
@@ -54,11 +53,10 @@ def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def study(model: Path, folder: str, threads: int = 1, root_path_file: Path | None = None) -> dict:
-    settings = Settings(threads=threads)
-    session, card_dict = open_model(model, settings)
+    session, card_dict = open_model(model, threads)
     card = ModelCard.from_dict(card_dict, model)
     root_path = None if root_path_file is None else RootPathModel(root_path_file, *open_model(root_path_file,
-                                                                                              settings))
+                                                                                              threads))
     spec = get_dataset(card.dataset)
     keypoints = list(card.keypoint_layouts["h36m17"].joints)
     sequences = load_sequences(spec, [folder], representation="world")

@@ -20,9 +20,8 @@ from model.data import default_data_root, get_dataset, load_sequences, load_spli
 from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
 from model.export import attach_card
-from service.runtime.registry import open_model
-from service.runtime.root_path import RootPathModel
-from service.settings import Settings
+from service.core.onnx_options import open_model
+from service.core.root_path import RootPathModel
 
 
 def group_sequences(spec: DatasetSpec, group: str, root: Path | None = None,
@@ -147,8 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.held_out:
         described = (f"{spec.name} {', '.join(sources)}, each predicted by a model that never trained on it, "
                      f"a window every {CALIBRATION_STRIDE} frames")
-    root_path = None if args.root_path is None else RootPathModel(args.root_path, *open_model(args.root_path,
-                                                                                               Settings()))
+    root_path = None if args.root_path is None else RootPathModel(args.root_path, *open_model(args.root_path))
     world = calibrate_world([(p, w) for p, _, w in parts], card, about["horizon"], root_path=root_path)
     if args.world_only:
         card["calibration"]["world"] = world | {"predicted_by": sources}

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from model.windows import INPUT_FRAMES
+from service.core.root_path import RootPathModel
 from service.core.uncertainty import joint_speed, model_frame_scale, world_frame_scale
-from service.runtime.root_path import RootPathModel
 
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
 SPEED_STEPS = 5  # the scale: a joint's mean speed over its last 5 observed steps ...

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 from pathlib import Path
 
@@ -11,30 +10,11 @@ import onnxruntime
 
 from service.core.card import ModelCard, ModelLoadError
 from service.core.errors import UnknownModel, UnsupportedHorizon
-from service.core.onnx_options import session_options
-from service.runtime.root_path import RootPathModel
+from service.core.onnx_options import open_model
+from service.core.root_path import RootPathModel
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
-
-
-def open_model(path: Path, settings: Settings) -> tuple[onnxruntime.InferenceSession, dict]:
-    """An ONNX file's session and its parsed card, or ModelLoadError saying what is wrong with the file."""
-    options = session_options(settings.threads, settings.allow_spinning)
-    try:
-        session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-    except Exception as error:  # onnxruntime raises its own exception types for corrupt files
-        raise ModelLoadError(f"{path}: not a loadable ONNX model ({type(error).__name__}: {error})") from None
-    metadata = session.get_modelmeta().custom_metadata_map
-    if "card" not in metadata:
-        raise ModelLoadError(f"{path}: no model card in the file's metadata_props")
-    try:
-        card = json.loads(metadata["card"])
-    except ValueError as error:
-        raise ModelLoadError(f"{path}: invalid model card: {error}") from None
-    if not isinstance(card, dict):
-        raise ModelLoadError(f"{path}: invalid model card: not a JSON object")
-    return session, card
 
 
 class LoadedModel:
@@ -92,7 +72,7 @@ class ModelRegistry:
             raise ModelLoadError(f"{folder}: no *.onnx models in the models folder")
         models, root_paths = [], []
         for path in paths:
-            session, card = open_model(path, settings)
+            session, card = open_model(path, settings.threads, settings.allow_spinning)
             if card.get("kind") == "root_path":
                 root_paths.append(RootPathModel(path, session, card))
             else:

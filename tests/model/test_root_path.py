@@ -11,9 +11,8 @@ import torch
 
 from model.root_path import HORIZON, RootPathNet, export, path_error
 from service.core.frames import absolute_path, constant_velocity_path, relative_path
-from service.runtime.registry import open_model
-from service.runtime.root_path import RootPathModel
-from service.settings import Settings
+from service.core.onnx_options import open_model
+from service.core.root_path import RootPathModel
 from tests.conftest import require_data
 
 
@@ -40,7 +39,7 @@ def test_an_untrained_root_path_model_is_constant_velocity(tmp_path):
     path = tmp_path / "fresh-root-path.onnx"
     export(network, path, {"name": "fresh-root-path", "format": "mgcn-root-path/1", "kind": "root_path",
                            "skeleton": "h36m", "joints": 22, "input_frames": 10, "horizon": HORIZON})
-    model = RootPathModel(path, *open_model(path, Settings()))
+    model = RootPathModel(path, *open_model(path))
     motion = walking_motion(8, 10, seed=1)
     windows = np.random.default_rng(2).normal(0, 300, (8, 10, 66)).astype(np.float32)
     placed = model.world_paths(windows, motion, HORIZON)
@@ -73,4 +72,4 @@ def test_mgcn_root_path_trains_exports_and_scores_on_real_data(tmp_path, data_ro
         assert set(scores) == {"constant_velocity", "root_path"}
         assert 0 < scores["constant_velocity"]["80"] < scores["constant_velocity"]["1000"]
     path = tmp_path / "h36m-root-path.onnx"
-    assert RootPathModel(path, *open_model(path, Settings())).horizon == HORIZON
+    assert RootPathModel(path, *open_model(path)).horizon == HORIZON

@@ -105,10 +105,11 @@ def test_an_append_of_more_than_a_window_keeps_the_newest_poses_in_order(make_st
 
 
 def test_an_angle_model_session_keeps_its_rows_and_output(make_store, angle_models_dir):
-    from service.runtime.registry import LoadedModel, open_model
+    from service.core.onnx_options import open_model
+    from service.runtime.registry import LoadedModel
 
     path = angle_models_dir / "h36m-fresh-expmap-t10.onnx"
-    model = LoadedModel(path, *open_model(path, make_settings()))
+    model = LoadedModel(path, *open_model(path))
     fmt = PoseFormat(layout="h36m_expmap", output="both")
 
     async def scenario() -> None:
