@@ -22,9 +22,11 @@ import torch
 from torch import nn
 
 from model.data import default_data_root, get_dataset, load_sequences
+from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
 from service.core.frames import PoseFormat, constant_velocity_path, relative_path, to_model_frame
+from service.settings import BUNDLED_MODELS
 
 CARD_FORMAT = "mgcn-root-path/1"
 HORIZON = 25  # one second: a 10-frame answer takes the first 10 frames
@@ -159,7 +161,7 @@ def export(network: RootPathNet, path: Path, card: dict) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-root-path", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pose-model", type=Path, default=Path("service/models/h36m-small-t10.onnx"),
+    parser.add_argument("--pose-model", type=Path, default=BUNDLED_MODELS / "h36m-small-t10.onnx",
                         help="a pose model whose joints and world transform the root path serves")
     parser.add_argument("--train-folders", nargs="+", default=None, help="default: the dataset's training split")
     parser.add_argument("--epochs", type=int, default=12)
@@ -183,8 +185,6 @@ def main(argv: list[str] | None = None) -> None:
     folders = list(args.train_folders or spec.splits["train"])
     sequences = load_sequences(spec, folders, root, representation="world", phases=2)
     windows = Windows([model_frame(s.frames, card) for s in sequences], args.stride)
-    from model.skeleton import get_skeleton
-
     swap = get_skeleton(card.skeleton).mirrored_used()
     network = RootPathNet(3 * card.joints)
     optimizer = torch.optim.Adam(network.parameters(), lr=args.lr)
