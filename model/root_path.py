@@ -26,9 +26,9 @@ from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
 from service.core.frames import PoseFormat, constant_velocity_path, relative_path, to_model_frame
+from service.core.root_path import CARD_FORMAT
 from service.settings import BUNDLED_MODELS
 
-CARD_FORMAT = "mgcn-root-path/1"
 HORIZON = 25  # one second: a 10-frame answer takes the first 10 frames
 HIDDEN = 512
 TEST_MS = (80, 160, 320, 400, 560, 1000)

@@ -98,8 +98,6 @@ class ModelRegistry:
     def resolve(self, name: str | None, horizon: int | None, world: bool = False) -> LoadedModel:
         """The named model, or the default one for the horizon (a longer model serves a shorter horizon); for a
         world-frame request the upright default of that horizon where there is one."""
-        if name is None and world and (horizon or min(self._defaults)) in self._world_defaults:
-            return self._world_defaults[horizon or min(self._defaults)]
         if name is not None:
             if name not in self.models:
                 raise UnknownModel(f"no model named {name!r}", {"models": sorted(self.models)})
@@ -109,6 +107,8 @@ class ModelRegistry:
                                          {"horizons": self.horizons_of(model)})
             return model
         horizon = horizon or min(self._defaults)
+        if world and horizon in self._world_defaults:
+            return self._world_defaults[horizon]
         if horizon in self._defaults:
             return self._defaults[horizon]
         longer = [m for h, m in sorted(self._defaults.items()) if h > horizon]
