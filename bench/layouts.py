@@ -23,9 +23,9 @@ from model.data import get_dataset, load_sequences
 from model.metrics import horizon_frames
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
-from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, from_model_frame, to_model_frame
+from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, to_model_frame
 from service.core.onnx_options import open_model
-from service.core.root_path import RootPathModel
+from service.core.root_path import RootPathModel, client_answers
 
 FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
@@ -43,8 +43,7 @@ def answers_in_mm(session: onnxruntime.InferenceSession, card: ModelCard, observ
     fmt = FORMATS[layout]
     rows, motions = (np.stack(part) for part in zip(*(to_model_frame(window, fmt, card) for window in observed)))
     future = session.run(None, {"poses": rows})[0][:, :horizon]
-    paths = [None] * len(rows) if root_path is None else root_path.world_paths(rows, motions, horizon)
-    answers = np.stack([from_model_frame(f, fmt, card, m, path) for f, m, path in zip(future, motions, paths)])
+    answers = np.stack(client_answers(future, rows, motions, fmt, card, root_path))
     return answers if layout == "h36m32" else answers @ Z_UP_TO_Y_UP.T * 1000.0
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from model.windows import INPUT_FRAMES
-from service.core.root_path import RootPathModel
+from service.core.root_path import RootPathModel, client_answers
 from service.core.uncertainty import joint_speed, model_frame_scale, world_frame_scale
 
 COVERAGES = (0.5, 0.8, 0.9, 0.95, 0.99)
@@ -173,7 +173,7 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
     world transform (service.core.frames) around the model, against the recorded world positions, the root's
     path included: `root_path`'s forecast, or constant velocity without one."""
     from service.core.card import ModelCard
-    from service.core.frames import PoseFormat, from_model_frame, to_model_frame
+    from service.core.frames import PoseFormat, to_model_frame
 
     service_card = ModelCard.from_dict(card, Path("calibration"))
     fmt = PoseFormat(layout=FULL_LAYOUT[card["skeleton"]["name"]], frame="world")
@@ -182,9 +182,7 @@ def world_errors_and_scales(predict: Callable[[np.ndarray], np.ndarray], card: d
         rows, motions = zip(*(to_model_frame(w[:INPUT_FRAMES], fmt, service_card) for w in windows))
         rows, motions = np.stack(rows), np.stack(motions)
         future = np.concatenate([predict(rows[i:i + 512]) for i in range(0, len(rows), 512)])
-        paths = [None] * len(rows) if root_path is None else root_path.world_paths(rows, motions, horizon)
-        predicted = np.stack([from_model_frame(f, fmt, service_card, m, path)
-                              for f, m, path in zip(future, motions, paths)])
+        predicted = np.stack(client_answers(future, rows, motions, fmt, service_card, root_path))
         errors = joint_errors(predicted.astype(np.float64), windows[:, INPUT_FRAMES:].astype(np.float64))
         scale = world_frame_scale(rows, motions, SPEED_STEPS, FLOOR_MM, list(service_card.used_joints),
                                   service_card.full_tree_joints)

@@ -398,7 +398,7 @@ class Run:
         if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
             torch.manual_seed(args.seed + replica.rank)
         if initial is not None:
-            model.load_state_dict(initial["model"])
+            load_weights(model, initial["model"])  # a compact or half checkpoint too
         teacher = ensemble_teacher(args.teacher, self.config.horizon, device, self.threads) if args.teacher else None
         recipe = Recipe(velocity_weight=args.velocity_weight, observed_weight=args.observed_weight,
                         reverse_probability=args.reverse,

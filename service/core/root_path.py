@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import onnxruntime
 
-from service.core.card import ModelLoadError
-from service.core.frames import absolute_path, relative_path
+from service.core.card import ModelCard, ModelLoadError
+from service.core.frames import PoseFormat, absolute_path, from_model_frame, relative_path
 
 CARD_FORMAT = "mgcn-root-path/1"
 
@@ -43,3 +44,17 @@ class RootPathModel:
         observed = relative_path(motions, motions.shape[1] - 1).astype(np.float32)
         future = self.session.run(None, {"poses": windows.astype(np.float32, copy=False), "path": observed})[0]
         return absolute_path(future[:, :frames].astype(np.float64), motions[:, -1])
+
+
+def client_answers(future: np.ndarray, windows: np.ndarray, motions: Sequence[np.ndarray | None], fmt: PoseFormat,
+                   card: ModelCard, root_path: RootPathModel | None = None) -> list[np.ndarray]:
+    """(n, T, joints*3) model-frame forecasts of these windows -> n answers in the client's format. In the world
+    frame the root goes where `root_path` says (one call for all windows), or on at constant velocity where
+    there is none, it covers fewer than T frames or a window's motion history is shorter than it reads."""
+    frames = future.shape[1]
+    paths: list[np.ndarray | None] = [None] * len(future)
+    if (fmt.frame == "world" and root_path is not None and frames <= root_path.horizon
+            and all(m is not None and len(m) >= root_path.input_frames for m in motions)):
+        observed = np.stack([m[-root_path.input_frames:] for m in motions])
+        paths = list(root_path.world_paths(windows, observed, frames))
+    return [from_model_frame(f, fmt, card, m, path) for f, m, path in zip(future, motions, paths)]

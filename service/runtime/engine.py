@@ -9,8 +9,9 @@ import numpy as np
 from service.core import angles
 from service.core.card import ModelCard
 from service.core.errors import InvalidPoses, UnsupportedUncertainty
-from service.core.frames import PoseFormat, from_model_frame, radius_to_client, to_model_frame
+from service.core.frames import PoseFormat, radius_to_client, to_model_frame
 from service.core.online import OnlineRadii
+from service.core.root_path import client_answers
 from service.metrics import METRICS, REPORTED_MS
 from service.runtime.batcher import CallTiming, MicroBatcher
 from service.runtime.loop_monitor import LoopMonitor
@@ -140,20 +141,10 @@ class Engine:
         if card.representation == "expmap":
             return [self._angle_forecast(f[:horizon], fmt, card, timing) for f, timing in zip(future, timings)]
         radii = None if uncertainty is None else self._radii(card, windows, motions, fmt, uncertainty, horizon)
-        paths = self._root_paths(card, fmt, windows, motions, horizon)
-        return [Forecast(from_model_frame(f[:horizon], fmt, card, m, paths[i]),
-                         None if radii is None else radii[i], timing=timing)
-                for i, (f, m, timing) in enumerate(zip(future, motions, timings))]
-
-    def _root_paths(self, card: ModelCard, fmt: PoseFormat, windows: np.ndarray, motions: list,
-                    horizon: int) -> list[np.ndarray | None]:
-        """World-frame windows' future root paths from the skeleton's root-path model, one call for all; None
-        each (constant velocity) in the model frame or without one that covers the horizon."""
         root_path = self.registry.root_path_for(card) if fmt.frame == "world" else None
-        if root_path is None or horizon > root_path.horizon or any(len(m) < root_path.input_frames for m in motions):
-            return [None] * len(windows)
-        observed = np.stack([m[-root_path.input_frames:] for m in motions])
-        return list(root_path.world_paths(windows, observed, horizon))
+        answers = client_answers(future[:, :horizon], windows, motions, fmt, card, root_path)
+        return [Forecast(answer, None if radii is None else radii[i], timing=timing)
+                for i, (answer, timing) in enumerate(zip(answers, timings))]
 
     @staticmethod
     def _angle_forecast(future: np.ndarray, fmt: PoseFormat, card, timing: CallTiming) -> Forecast:
