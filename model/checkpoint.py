@@ -139,11 +139,15 @@ def torch_predictor(model: torch.nn.Module, device: torch.device,
 LEARNED_BUFFERS = ("running_mean", "running_var", "num_batches_tracked")  # the rest are rebuilt from the config
 
 
-def compact_checkpoint(checkpoint: Path, out: Path) -> Path:
+COMPACT_LIMIT_BYTES = 5_000_000  # what a run's checkpoint may weigh in the repository between working days
+
+
+def compact_checkpoint(checkpoint: Path, out: Path, limit: int = COMPACT_LIMIT_BYTES) -> Path:
     """A run's last.pt small enough to keep in the repository while the run goes on later (the fd96 network:
     about 4 MB): the live and averaged weights in float16 without the buffers the network rebuilds from its
     config, and no optimiser state, which `mgcn-train --resume` rebuilds with a warm-up. The schedule, the RNG,
-    the recipe and the place inside a stopped epoch are kept."""
+    the recipe and the place inside a stopped epoch are kept. Where both copies of the weights exceed `limit`,
+    only the averaged one is kept, and the resumed run's live weights start from it."""
     network, state = _read(checkpoint)
     learned = {name for name, _ in network.named_parameters()} | {
         name for name, _ in network.named_buffers() if name.endswith(LEARNED_BUFFERS)}
@@ -155,8 +159,20 @@ def compact_checkpoint(checkpoint: Path, out: Path) -> Path:
     kept["model"] = small(state["model"])
     if state.get("training_model") is not None:
         kept["training_model"] = small(state["training_model"])
+        if _saved_bytes(kept) > limit:
+            print(f"both weight copies exceed {limit:,} bytes: the live weights resume from their average")
+            kept["training_model"] = None
+    if _saved_bytes(kept) > limit:
+        raise ValueError(f"{checkpoint}: its averaged weights alone take {_saved_bytes(kept):,} bytes, over "
+                         f"{limit:,}")
     save_atomically(kept, out)
     return out
+
+
+def _saved_bytes(state: dict) -> int:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    return buffer.getbuffer().nbytes
 
 
 SOUP_KEYS = ("config", "dataset", "preset")  # what an average of runs shares with them: its network
@@ -241,7 +257,10 @@ def main(argv: list[str] | None = None) -> None:
         except ValueError as error:
             parser.error(str(error))
     elif args.command == "compact":
-        print(compact_checkpoint(args.checkpoint, args.out))
+        try:
+            print(compact_checkpoint(args.checkpoint, args.out))
+        except ValueError as error:
+            parser.error(str(error))
     elif args.command == "weights":
         print(save_weights(args.checkpoint, args.out, args.half))
     elif args.command == "split":

@@ -330,7 +330,10 @@ def _restore(state: dict, args: argparse.Namespace, replica: Replica, model: MGC
              generator: torch.Generator) -> float:
     """Puts a resumed run's weights, optimiser, schedule and RNG back; returns the schedule's scale (which
     --resume-lr changes, and later resumes keep)."""
-    load_weights(model, state.get("training_model") or state["model"])
+    live = state.get("training_model")
+    if live is None and state.get("averaged_steps"):
+        print("the checkpoint keeps the averaged weights alone: the live weights start from them")
+    load_weights(model, live or state["model"])
     scheduler.load_state_dict(state["scheduler"])
     if "optimizer" in state:
         optimizer.load_state_dict(state["optimizer"])

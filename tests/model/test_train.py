@@ -260,6 +260,30 @@ def test_a_compact_checkpoint_resumes_the_stopped_epoch_at_its_next_batch_on_the
 
 
 @pytest.mark.slow
+def test_a_compact_checkpoint_over_its_limit_keeps_the_averaged_weights_alone_and_still_resumes(synthetic_root,
+                                                                                               tmp_path, capsys):
+    """Where two float16 copies of the weights exceed the limit the live copy goes (the resume starts it from
+    the average); where even one does, the compact is refused and nothing is written."""
+    common = ["--dataset", "h36m", "--horizon", "10", "--preset", "small", "--actions", "walking", "--batch-size",
+              "32", "--stride", "10", "--threads", "1", "--epochs", "1", "--ema", "0.9",
+              "--data-root", str(synthetic_root)]
+    run = tmp_path / "run"
+    mgcn_train(common + ["--out", str(run), "--max-minutes", "1e-9"])
+    both = compact_checkpoint(run / "last.pt", tmp_path / "both.pt").stat().st_size
+    with pytest.raises(ValueError, match="averaged weights alone"):
+        compact_checkpoint(run / "last.pt", tmp_path / "refused.pt", limit=both // 4)
+    assert not (tmp_path / "refused.pt").exists()
+    compact_checkpoint(run / "last.pt", run / "last.pt", limit=both - 1)
+    compact = torch.load(run / "last.pt", weights_only=False)
+    assert compact["training_model"] is None and (run / "last.pt").stat().st_size < 0.6 * both
+    mgcn_train(["--resume", "--out", str(run), "--threads", "1", "--data-root", str(synthetic_root)])
+    assert "the live weights start from them" in capsys.readouterr().out
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert [(r["epoch"], r["complete"]) for r in log] == [(1, False), (1, True)]
+    assert np.isfinite(log[-1]["train_loss_mm"])
+
+
+@pytest.mark.slow
 def test_a_stopped_epoch_starts_over_when_the_training_set_changed_before_the_resume(synthetic_root, tmp_path,
                                                                                      capsys):
     import torch
