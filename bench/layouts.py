@@ -1,10 +1,11 @@
 """Accuracy of world-frame requests through the service's own transforms, by the layout the poses come in:
-the full 32-joint tree (y up, mm) against the 17 keypoints of pose estimators (z up, metres), on recordings with
-the global motion kept, scored over the 17 keypoints and (full tree) over all 32 joints.
+the full tree (y up, mm) against, for Human3.6M, the 17 keypoints of pose estimators (z up, metres), on
+recordings with the global motion kept, scored over the 17 keypoints and (full tree) over all its joints.
 
     python -m bench.layouts service/models/h36m-small-t10.onnx
     python -m bench.layouts service/models/h36m-small-t10.onnx --folder S11
     python -m bench.layouts service/models/h36m-small-t10.onnx --root-path service/models/h36m-root-path.onnx
+    python -m bench.layouts service/models/cmu-small-t10.onnx --folder test
 
 MPJPE in mm under the test protocols' windows (srnn8, 256), averaged over actions; zero velocity (the last
 observed pose held, global motion included) beside. Results go to bench/results/layouts.json, keyed by model and
@@ -19,6 +20,7 @@ import numpy as np
 import onnxruntime
 
 from bench.records import RESULTS, command_line, update_key
+from model.calibration import FULL_LAYOUT
 from model.data import get_dataset, load_sequences
 from model.metrics import horizon_frames
 from model.windows import INPUT_FRAMES, protocol_windows
@@ -27,7 +29,7 @@ from service.core.frames import Z_UP_TO_Y_UP, PoseFormat, to_model_frame
 from service.core.onnx_options import open_model
 from service.core.root_path import RootPathModel, client_answers
 
-FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"),
+FORMATS = {"h36m32": PoseFormat(layout="h36m32", frame="world"), "cmu38": PoseFormat(layout="cmu38", frame="world"),
            "h36m17": PoseFormat(layout="h36m17", frame="world", up="z", units="m")}
 
 
@@ -44,7 +46,7 @@ def answers_in_mm(session: onnxruntime.InferenceSession, card: ModelCard, observ
     rows, motions = (np.stack(part) for part in zip(*(to_model_frame(window, fmt, card) for window in observed)))
     future = session.run(None, {"poses": rows})[0][:, :horizon]
     answers = np.stack(client_answers(future, rows, motions, fmt, card, root_path))
-    return answers if layout == "h36m32" else answers @ Z_UP_TO_Y_UP.T * 1000.0
+    return answers if layout != "h36m17" else answers @ Z_UP_TO_Y_UP.T * 1000.0
 
 
 def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -57,7 +59,9 @@ def study(model: Path, folder: str, threads: int = 1, root_path_file: Path | Non
     root_path = None if root_path_file is None else RootPathModel(root_path_file, *open_model(root_path_file,
                                                                                               threads))
     spec = get_dataset(card.dataset)
-    keypoints = list(card.keypoint_layouts["h36m17"].joints)
+    full = FULL_LAYOUT[card.skeleton]
+    tree = f"{card.full_tree_joints} joints"
+    keypoints = list(card.keypoint_layouts["h36m17"].joints) if "h36m17" in card.keypoint_layouts else None
     sequences = load_sequences(spec, [folder], representation="world")
     horizon, frames_at = card.horizon, horizon_frames(card.horizon)
     result: dict = {}
@@ -69,15 +73,18 @@ def study(model: Path, folder: str, threads: int = 1, root_path_file: Path | Non
                 continue
             truth = windows[:, INPUT_FRAMES:]
             held = np.repeat(windows[:, INPUT_FRAMES - 1:INPUT_FRAMES], horizon, axis=1)
-            sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
-            scores = {"zero velocity, 17 keypoints": mpjpe(held[:, :, keypoints], truth[:, :, keypoints]),
-                      "zero velocity, 32 joints": mpjpe(held, truth)}
+            scores = {f"zero velocity, {tree}": mpjpe(held, truth)}
+            if keypoints is not None:
+                scores["zero velocity, 17 keypoints"] = mpjpe(held[:, :, keypoints], truth[:, :, keypoints])
             for placed, by in (("constant velocity", None), ("root path", root_path))[:1 + (root_path is not None)]:
-                full = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], "h36m32", horizon, by)
-                from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon, by)
-                scores |= {f"h36m32 in, 17 keypoints, {placed}": mpjpe(full[:, :, keypoints], truth[:, :, keypoints]),
-                           f"h36m17 in (z up, m), {placed}": mpjpe(from_keypoints, truth[:, :, keypoints]),
-                           f"h36m32 in, 32 joints, {placed}": mpjpe(full, truth)}
+                answers = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], full, horizon, by)
+                scores[f"{full} in, {tree}, {placed}"] = mpjpe(answers, truth)
+                if keypoints is not None:
+                    sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
+                    from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon, by)
+                    scores |= {f"{full} in, 17 keypoints, {placed}": mpjpe(answers[:, :, keypoints],
+                                                                           truth[:, :, keypoints]),
+                               f"h36m17 in (z up, m), {placed}": mpjpe(from_keypoints, truth[:, :, keypoints])}
             for name, per_frame in scores.items():
                 rows.setdefault(name, []).append(per_frame)
         result[protocol] = {name: {str(ms): round(float(np.mean(per_action, axis=0)[i]), 2)

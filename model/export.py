@@ -272,6 +272,9 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         short, short_state = load_checkpoint(first)
         if short_state["dataset"] != state["dataset"]:
             raise ValueError(f"{first} was trained on {short_state['dataset']}, {checkpoint} on {state['dataset']}")
+        if pose_frame(short_state) != pose_frame(state):
+            raise ValueError(f"{first} was trained in the {pose_frame(short_state)} frame, {checkpoint} in the "
+                             f"{pose_frame(state)} frame")
         network = JoinedForecast(short, network)
         joined = {"first_frames": _member(first, short_state), "blend_frames": BLEND_FRAMES}
     ensemble, loaded = [], [load_checkpoint(path) for path in members]

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from model.data import default_data_root, get_dataset, load_sequences
+from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.skeleton import get_skeleton
 from model.windows import INPUT_FRAMES, protocol_windows
 from service.core.card import ModelCard
@@ -130,16 +130,19 @@ def scores(network: RootPathNet, windows: np.ndarray, card: ModelCard) -> dict[s
             for name, p in (("constant_velocity", constant), ("root_path", predicted))}
 
 
-def validation(network: RootPathNet, spec, card: ModelCard, root: Path, folders: list[str]) -> dict:
-    """Per protocol, the root-path error averaged over actions, on the validation subject's world recordings."""
-    sequences = load_sequences(spec, folders, root, representation="world")
-    result: dict = {"folder": ",".join(folders)}
+def validation(network: RootPathNet, spec, card: ModelCard, sequences: list) -> dict:
+    """Per protocol, the root-path error averaged over actions, on world recordings the network did not train on."""
+    result: dict = {"folder": ",".join(sorted({s.folder for s in sequences}))}
     for protocol in spec.test_protocols:
         per_action = [scores(network, w, card) for action in spec.actions
                       if len(w := protocol_windows(sequences, action, protocol, INPUT_FRAMES + HORIZON))]
         result[protocol] = {name: {ms: round(float(np.mean([a[name][ms] for a in per_action])), 2)
                                    for ms in per_action[0][name]} for name in per_action[0]}
     return result
+
+
+def recordings(sequences: list) -> set[tuple[str, str, int]]:
+    return {(s.folder, s.action, s.subaction) for s in sequences}
 
 
 def export(network: RootPathNet, path: Path, card: dict) -> None:
@@ -183,7 +186,8 @@ def main(argv: list[str] | None = None) -> None:
     spec = get_dataset(card.dataset)
     root = args.data_root or default_data_root()
     folders = list(args.train_folders or spec.splits["train"])
-    sequences = load_sequences(spec, folders, root, representation="world", phases=2)
+    sequences = (load_sequences(spec, folders, root, representation="world", phases=2) if args.train_folders
+                 else load_split(spec, "train", root, representation="world", phases=2))  # CMU: held-out files
     windows = Windows([model_frame(s.frames, card) for s in sequences], args.stride)
     swap = get_skeleton(card.skeleton).mirrored_used()
     network = RootPathNet(3 * card.joints)
@@ -209,8 +213,10 @@ def main(argv: list[str] | None = None) -> None:
                     "seconds": round(time.perf_counter() - started, 1)})
         print(json.dumps(log[-1]), flush=True)
     network.eval()
-    val_folders = list(spec.splits["val"])
-    scored = validation(network, spec, card, root, val_folders)
+    validated = load_split(spec, "val", root, representation="world")
+    scored = validation(network, spec, card, validated)
+    if all((root / spec.directory / folder).is_dir() for folder in spec.splits["test"]):  # CMU has its test files
+        scored["test"] = validation(network, spec, card, load_split(spec, "test", root, representation="world"))
     name = args.name or f"{card.dataset}-root-path"
     root_card = {
         "name": name, "format": CARD_FORMAT, "kind": "root_path", "dataset": card.dataset, "skeleton": card.skeleton,
@@ -220,7 +226,7 @@ def main(argv: list[str] | None = None) -> None:
         "training": {"folders": folders, "windows": int(len(windows.starts)), "arguments": {
             k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()}, "log": log,
             "wall_time_s": round(time.perf_counter() - started, 1)},
-        "validation": scored | {"held_out": not set(val_folders) & set(folders),
+        "validation": scored | {"held_out": not recordings(validated) & recordings(sequences),
                                 "metric": "mean joint distance of the true future body placed on the predicted "
                                           "path against the true path, mm (root included)"},
     }

@@ -26,3 +26,15 @@ def test_the_first_frames_are_the_short_networks_and_the_rest_fade_into_the_long
 def test_networks_that_do_not_fit_together_are_refused():
     with pytest.raises(ValueError, match="must be the shorter"):
         JoinedForecast(fresh_network(25), fresh_network(10))
+
+
+def test_a_joined_export_refuses_networks_trained_in_two_frames(tmp_path):
+    from model.export import export_checkpoint
+
+    for name, horizon, frame in (("short", 10, "upright"), ("long", 25, "model")):
+        network = fresh_network(horizon)
+        torch.save({"config": network.config.to_dict(), "dataset": "h36m", "model": network.state_dict(),
+                    "args": {"frame": frame}}, tmp_path / f"{name}.pt")
+    with pytest.raises(ValueError, match="upright frame"):
+        export_checkpoint(tmp_path / "long.pt", tmp_path / "out", first=tmp_path / "short.pt")
+    assert not (tmp_path / "out").exists()
