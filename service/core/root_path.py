@@ -53,8 +53,9 @@ def client_answers(future: np.ndarray, windows: np.ndarray, motions: Sequence[np
     there is none, it covers fewer than T frames or a window's motion history is shorter than it reads."""
     frames = future.shape[1]
     paths: list[np.ndarray | None] = [None] * len(future)
+    known = [m for m in motions if m is not None]
     if (fmt.frame == "world" and root_path is not None and frames <= root_path.horizon
-            and all(m is not None and len(m) >= root_path.input_frames for m in motions)):
-        observed = np.stack([m[-root_path.input_frames:] for m in motions])
+            and len(known) == len(motions) and all(len(m) >= root_path.input_frames for m in known)):
+        observed = np.stack([m[-root_path.input_frames:] for m in known])
         paths = list(root_path.world_paths(windows, observed, frames))
     return [from_model_frame(f, fmt, card, m, path) for f, m, path in zip(future, motions, paths)]
