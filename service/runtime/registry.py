@@ -51,18 +51,17 @@ class ModelRegistry:
         self.models = {m.card.name: m for m in models}
         self.root_paths = {r.skeleton: r for r in root_paths or []}
         self._defaults: dict[int, LoadedModel] = {}
-        self._world_defaults: dict[int, LoadedModel] = {}
         # the default for a horizon: a Human3.6M position model, a joined forecast where there is one (a one-second
         # answer whose first 400 ms are the 10-frame network's, two passes), else one pass a window, what the stream
         # capacity is sized for (angle models, and mirror-averaged or ensemble ones at several passes a window, are
-        # asked for by name); world-frame requests get an upright model (trained with the body's tilt) where one
-        # serves the horizon, model-frame requests a model-frame one
+        # asked for by name); world-frame requests get an upright model (trained with the body's tilt) of the
+        # default's skeleton where one serves the horizon, model-frame requests a model-frame one
+        upright: dict[int, LoadedModel] = {}
         for model in sorted(models, key=lambda m: (m.card.representation != "positions", m.card.skeleton != "h36m",
                                                    m.card.joined_from is None, m.card.passes, m.card.name)):
-            if model.card.pose_frame == "upright":
-                self._world_defaults.setdefault(model.card.horizon, model)
-            else:
-                self._defaults.setdefault(model.card.horizon, model)
+            (upright if model.card.pose_frame == "upright" else self._defaults).setdefault(model.card.horizon, model)
+        self._world_defaults = {h: m for h, m in upright.items()
+                                if h in self._defaults and m.card.skeleton == self._defaults[h].card.skeleton}
 
     @classmethod
     def load(cls, settings: Settings) -> ModelRegistry:

@@ -70,6 +70,16 @@ def test_a_model_of_several_passes_is_asked_for_by_name_and_never_a_default(tmp_
     assert registry.resolve("h36m-a-several", 10).card.name == "h36m-a-several"
 
 
+def test_an_upright_model_of_another_skeleton_is_never_a_world_frame_default(tmp_path, models_dir):
+    """CMU's upright networks are asked for by name: a Human3.6M horizon without an upright model of its own
+    keeps its model-frame default for world-frame requests."""
+    for name in ("h36m-small-t10", "h36m-small-t25", "cmu-upright-t25"):
+        shutil.copy(models_dir / f"{name}.onnx", tmp_path)
+    registry = ModelRegistry.load(make_settings(models_dir=tmp_path))
+    assert registry.world_defaults() == {10: "h36m-small-t10", 25: "h36m-small-t25"}
+    assert registry.resolve("cmu-upright-t25", 25, world=True).card.name == "cmu-upright-t25"
+
+
 def _with_card(source, target, name: str, **fields) -> None:
     """A copy of a model file whose card is changed: how a model of another frame is routed, not what it predicts."""
     import onnx

@@ -34,12 +34,12 @@ def test_models_name_the_root_path_that_places_their_world_answers(client, regis
     assert ROOT_PATH.is_file(), "the root-path model ships beside the pose models"
     for model in client.get("/v1/models").json()["models"]:
         card = registry.models[model["name"]].card
-        placed = card.skeleton == "h36m" and card.representation == "positions"
-        assert model["world_root_path"] == ("h36m-root-path" if placed else None)
+        placed = card.representation == "positions"  # each skeleton's root path places its position models
+        assert model["world_root_path"] == (f"{card.skeleton}-root-path" if placed else None)
 
 
 def test_a_world_answer_is_the_forecast_on_the_root_models_path(client, registry, walk):
-    card = registry.resolve(None, 25).card
+    card = registry.resolve(None, 25, world=True).card
     body = client.post("/v1/predict", json={"poses": walk.tolist(), "horizon": 25, "layout": "h36m32",
                                             "frame": "world"})
     assert body.status_code == 200
