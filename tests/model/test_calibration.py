@@ -110,10 +110,11 @@ def test_radii_carried_from_a_model_that_left_its_validation_subject_out(tmp_pat
 
     from model.calibrate import main
 
-    _copy_models(tmp_path, "h36m-small-t25", "h36m-small-t25-mirrored")
-    main([str(tmp_path / "h36m-small-t25-mirrored.onnx"), "--carry", str(tmp_path / "h36m-small-t25.onnx")])
-    card = json.loads((tmp_path / "h36m-small-t25-mirrored.json").read_text())
+    _copy_models(tmp_path, "h36m-small-t10", "h36m-ensemble-t10")  # the all-subject fit, and a held-out model
+    main([str(tmp_path / "h36m-small-t10.onnx"), "--carry", str(tmp_path / "h36m-ensemble-t10.onnx")])
+    card = json.loads((tmp_path / "h36m-small-t10.json").read_text())
     assert card["calibration"]["carried_from"]["trained_on"] == ["S1", "S6", "S7", "S8", "S9"]
+    assert card["calibration"]["carried_from"]["model"] == "h36m-ensemble-t10"
 
 
 @pytest.mark.parametrize("source_trained_on, reason", [
@@ -147,12 +148,12 @@ def test_world_only_recalibration_keeps_the_model_frame_radii_and_names_the_root
     from model.calibrate import main
     from service.settings import BUNDLED_MODELS
 
-    _copy_models(tmp_path, "h36m-small-t25", "h36m-root-path")
-    before = json.loads((tmp_path / "h36m-small-t25.json").read_text())["calibration"]
-    main([str(tmp_path / "h36m-small-t25.onnx"), "--world-only", "--root-path",
+    _copy_models(tmp_path, "h36m-ensemble-t10", "h36m-root-path")
+    before = json.loads((tmp_path / "h36m-ensemble-t10.json").read_text())["calibration"]
+    main([str(tmp_path / "h36m-ensemble-t10.onnx"), "--world-only", "--root-path",
           str(BUNDLED_MODELS / "h36m-root-path.onnx"), "--data-root", str(data_root)])
-    after = json.loads((tmp_path / "h36m-small-t25.json").read_text())["calibration"]
+    after = json.loads((tmp_path / "h36m-ensemble-t10.json").read_text())["calibration"]
     assert {k: v for k, v in after.items() if k != "world"} == {k: v for k, v in before.items() if k != "world"}
     assert after["world"]["root_path"].startswith("h36m-root-path (trained on S1") and after["world"]["windows"] > 1000
-    assert after["world"]["predicted_by"] == {"S11 (validation split)": f"{tmp_path / 'h36m-small-t25.onnx'} "
+    assert after["world"]["predicted_by"] == {"S11 (validation split)": f"{tmp_path / 'h36m-ensemble-t10.onnx'} "
                                                                        f"(trained on S1 S6 S7 S8 S9)"}

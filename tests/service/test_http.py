@@ -49,6 +49,20 @@ def test_a_one_second_answer_opens_with_the_ten_frame_networks_400_ms(client):
     np.testing.assert_allclose(np.array(second["frames"])[:10], ten["frames"], atol=1e-3)
 
 
+def test_a_world_frame_one_second_answer_opens_with_the_upright_ten_frame_answer(client, registry):
+    """World-frame requests get the upright networks at both horizons; the one-second answer is joined, so its
+    first 400 ms (root path included) are what a 10-frame world-frame request gets."""
+    assert client.get("/v1/models").json()["world_default_by_horizon"] == {"10": "h36m-upright-t10",
+                                                                           "25": "h36m-upright-t25-joined"}
+    full = np.zeros((10, 32, 3))
+    full[:, list(registry.models["h36m-small-t10"].card.used_joints)] = POSES + [0.0, 900.0, 0.0]
+    request = {"poses": full.tolist(), "layout": "h36m32", "frame": "world"}
+    ten = client.post("/v1/predict", json=request | {"horizon": 10}).json()
+    second = client.post("/v1/predict", json=request | {"horizon": 25}).json()
+    assert (ten["model"], second["model"]) == ("h36m-upright-t10", "h36m-upright-t25-joined")
+    np.testing.assert_allclose(np.array(second["frames"])[:10], ten["frames"], atol=1e-3)
+
+
 @pytest.mark.parametrize("horizon", [10, 25])
 def test_predict_returns_the_horizon(client, horizon):
     response = client.post("/v1/predict", json={"poses": POSES.tolist(), "horizon": horizon})
