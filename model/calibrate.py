@@ -15,11 +15,10 @@ import json
 from pathlib import Path
 
 from model.calibration import CALIBRATION_STRIDE, calibrate_predictors, calibrate_world
-from model.cards import validation_held_out
+from model.cards import attach_card, validation_held_out
 from model.data import default_data_root, get_dataset, load_sequences, load_split
 from model.data.sequences import DatasetSpec, Representation, Sequence
 from model.evaluate import load_predictor
-from model.export import attach_card
 from service.core.onnx_options import open_model
 from service.core.root_path import RootPathModel
 

@@ -1,8 +1,13 @@
-"""What an exported model's card says of its training, for the tools that read cards without torch."""
+"""What an exported model's card says of its training, and writing a card into its model file, for the tools
+that handle cards without torch."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
+from pathlib import Path
+
+import onnx
 
 from model.data.sequences import DatasetSpec
 
@@ -16,3 +21,18 @@ def validation_held_out(spec: DatasetSpec, trained: Iterable[str]) -> bool:
     """Whether networks that trained on these folders never saw the validation split (CMU's is files held out
     of its training folder; Human3.6M's is a subject, seen by an all-subject fit)."""
     return "val" in spec.holdout_from.values() or not set(spec.splits["val"]) & set(trained)
+
+
+def attach_card(path: Path, card: dict) -> None:
+    """Stores the card in the file's metadata_props (the service reads only these) and beside it."""
+    model = onnx.load(str(path))
+    del model.metadata_props[:]
+    entries = {"card": json.dumps(card), "name": card["name"], "horizon": str(card["horizon"]),
+               "input_frames": str(card["input_frames"]), "fps": str(card["fps"]), "units": card["units"]}
+    for key, value in entries.items():
+        model.metadata_props.add(key=key, value=value)
+    model.doc_string = (f"MGCN {card['preset']} on {card['dataset']}: 10 poses -> {card['horizon']} future poses "
+                        f"({card['representation']}, {card['units']})")
+    onnx.save(model, str(path))
+    onnx.checker.check_model(str(path), full_check=True)
+    path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")

@@ -11,13 +11,12 @@ import platform
 from pathlib import Path
 
 import numpy as np
-import onnx
 import onnxruntime
 import torch
 from torch import nn
 
 from model.calibration import calibrate_predictor, calibrate_world
-from model.cards import validation_held_out
+from model.cards import attach_card, validation_held_out
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.data.sequences import Representation
@@ -93,21 +92,6 @@ def export_onnx(network: Network, path: Path) -> None:
         dynamic_axes={"poses": {0: "batch"}, "future": {0: "batch"}}, opset_version=OPSET,
         do_constant_folding=True, dynamo=False,
     )
-
-
-def attach_card(path: Path, card: dict) -> None:
-    """Stores the card in the file's metadata_props (the service reads only these) and beside it."""
-    model = onnx.load(str(path))
-    del model.metadata_props[:]
-    entries = {"card": json.dumps(card), "name": card["name"], "horizon": str(card["horizon"]),
-               "input_frames": str(card["input_frames"]), "fps": str(card["fps"]), "units": card["units"]}
-    for key, value in entries.items():
-        model.metadata_props.add(key=key, value=value)
-    model.doc_string = (f"MGCN {card['preset']} on {card['dataset']}: 10 poses -> {card['horizon']} future poses "
-                        f"({card['representation']}, {card['units']})")
-    onnx.save(model, str(path))
-    onnx.checker.check_model(str(path), full_check=True)
-    path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
 
 
 def parity_error(network: Network, path: Path, observed: np.ndarray) -> float:

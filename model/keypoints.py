@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from model.cards import trained_folders
+from model.cards import attach_card, trained_folders
 from model.data import Sequence, default_data_root, get_dataset, load_sequences
 from model.skeleton import Skeleton
 
@@ -52,7 +52,6 @@ def training_sequences(card: dict, root: Path | None = None) -> list[Sequence]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from model.export import attach_card
 
     parser = argparse.ArgumentParser(prog="mgcn-keypoints", description="Fit a position model's keypoint layouts "
                                      "(h36m17) on the subjects it trained on and write them into its card.")

@@ -118,7 +118,8 @@ def angle_models_dir(tmp_path_factory) -> Path:
     """A models folder with a freshly initialised angle (exp-map) network exported by the real export path, and
     the shipped position model for T=10; the round trip is checked against onnxruntime and FK directly."""
     pytest.importorskip("torch", reason="exporting a network needs the training install")
-    from model.export import attach_card, export_onnx, make_card, parity_error
+    from model.cards import attach_card
+    from model.export import export_onnx, make_card, parity_error
 
     network = fresh_network(10, "expmap")
     folder = tmp_path_factory.mktemp("angle-models")

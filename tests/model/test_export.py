@@ -7,7 +7,8 @@ import onnxruntime
 import pytest
 import torch
 
-from model.export import attach_card, export_onnx, make_card, parity_error, training_record
+from model.cards import attach_card
+from model.export import export_onnx, make_card, parity_error, training_record
 from model.presets import make_config
 from tests.conftest import BUNDLED_MODELS, fresh_network
 

@@ -54,7 +54,7 @@ def test_a_model_of_several_passes_is_asked_for_by_name_and_never_a_default(tmp_
     """It runs every window more than once; the defaults are what the stream capacity is measured with. Cards
     written before `passes` existed count a mirror-averaged model as two."""
     pytest.importorskip("onnx", reason="rewriting a card needs the training install")
-    from model.export import attach_card
+    from model.cards import attach_card
 
     card = {k: v for k, v in json.loads((models_dir / "h36m-small-t25-mirrored.json").read_text()).items()
             if k != "passes"}
