@@ -75,12 +75,12 @@ def study(model: Path, folder: str, threads: int = 1, root_path_file: Path | Non
             held = np.repeat(windows[:, INPUT_FRAMES - 1:INPUT_FRAMES], horizon, axis=1)
             scores = {f"zero velocity, {tree}": mpjpe(held, truth)}
             if keypoints is not None:
+                sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
                 scores["zero velocity, 17 keypoints"] = mpjpe(held[:, :, keypoints], truth[:, :, keypoints])
             for placed, by in (("constant velocity", None), ("root path", root_path))[:1 + (root_path is not None)]:
                 answers = answers_in_mm(session, card, windows[:, :INPUT_FRAMES], full, horizon, by)
                 scores[f"{full} in, {tree}, {placed}"] = mpjpe(answers, truth)
                 if keypoints is not None:
-                    sent = keypoint_windows(windows[:, :INPUT_FRAMES], card)
                     from_keypoints = answers_in_mm(session, card, sent, "h36m17", horizon, by)
                     scores |= {f"{full} in, 17 keypoints, {placed}": mpjpe(answers[:, :, keypoints],
                                                                            truth[:, :, keypoints]),

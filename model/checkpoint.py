@@ -159,12 +159,13 @@ def compact_checkpoint(checkpoint: Path, out: Path, limit: int = COMPACT_LIMIT_B
     kept["model"] = small(state["model"])
     if state.get("training_model") is not None:
         kept["training_model"] = small(state["training_model"])
-        if _saved_bytes(kept) > limit:
-            print(f"both weight copies exceed {limit:,} bytes: the live weights resume from their average")
-            kept["training_model"] = None
-    if _saved_bytes(kept) > limit:
-        raise ValueError(f"{checkpoint}: its averaged weights alone take {_saved_bytes(kept):,} bytes, over "
-                         f"{limit:,}")
+    size = _saved_bytes(kept)
+    if size > limit and kept.get("training_model") is not None:
+        print(f"both weight copies exceed {limit:,} bytes: the live weights resume from their average")
+        kept["training_model"] = None
+        size = _saved_bytes(kept)
+    if size > limit:
+        raise ValueError(f"{checkpoint}: its averaged weights alone take {size:,} bytes, over {limit:,}")
     save_atomically(kept, out)
     return out
 
