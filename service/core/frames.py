@@ -226,7 +226,10 @@ def from_model_frame(future: np.ndarray, fmt: PoseFormat, card: ModelCard,
     and heading: a root-path model's forecast), else they continue at the velocity of the last two observed
     frames of `motion`.
     """
-    poses = future.reshape(len(future), card.joints, 3).astype(np.float64)
+    poses = future.reshape(len(future), card.joints, 3)
+    if fmt.layout == fmt.frame == "model" and fmt.units == "mm":  # the model's own answer, as it is
+        return np.ascontiguousarray(poses, dtype=np.float32)
+    poses = poses.astype(np.float64)
     if fmt.layout != "model":
         full = np.zeros((len(poses), card.full_tree_joints, 3))
         for joint, position in card.constant_joints_mm.items():

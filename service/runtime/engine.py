@@ -136,7 +136,6 @@ class Engine:
                        motions: list[np.ndarray | None], uncertainty: float | None = None) -> list[Forecast]:
         """(n, input_frames, joints*3) model-frame windows -> n forecasts in the client's format."""
         future, timings = await self.batchers[model.card.name].predict(windows)
-        METRICS.predictions.labels(model=model.card.name).inc(len(windows))
         card = model.card
         if card.representation == "expmap":
             return [self._angle_forecast(f[:horizon], fmt, card, timing) for f, timing in zip(future, timings)]

@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 
+from service.core.errors import InferenceFailed
 from service.runtime.batcher import MicroBatcher
 from service.runtime.registry import LoadedModel
 from tests.conftest import walking_poses
@@ -182,8 +183,8 @@ def test_stop_answers_everything_already_queued(registry):
         batcher.start()
         calls = [asyncio.ensure_future(batcher.predict(window[None])) for window in inputs]
         await asyncio.sleep(0)  # queued, not yet answered
-        await batcher.stop()
-        return [call.result()[0] for call in calls]
+        await batcher.stop()  # the lanes are gone after this: a call still queued would never be answered
+        return [rows for rows, _ in await asyncio.wait_for(asyncio.gather(*calls), 5)]
 
     answers = asyncio.run(scenario())
     np.testing.assert_allclose(np.concatenate(answers), model.predict(inputs), atol=1e-3)
@@ -197,3 +198,43 @@ def test_default_lanes_follow_the_cores_this_process_may_use():
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True,
                             env={k: v for k, v in os.environ.items() if k != "MGCN_INFERENCE_LANES"})
     assert result.stdout.strip() == "1"
+
+
+def test_a_failed_batch_answers_each_of_its_callers_and_the_lanes_serve_on(registry, monkeypatch):
+    """The batch is the four windows queued behind a held call; its failure reaches every one of them as
+    InferenceFailed (nothing of the model's message), and the next window is answered."""
+    real_predict = LoadedModel.predict
+    calls: list[int] = []
+    release = threading.Event()
+
+    def failing_batch(self, batch):
+        calls.append(len(batch))
+        if len(calls) == 1:
+            release.wait(10)
+        if len(calls) == 2:
+            raise RuntimeError("simulated onnxruntime failure in /secret/path")
+        return real_predict(self, batch)
+
+    monkeypatch.setattr(LoadedModel, "predict", failing_batch)
+    model, inputs = windows(registry, 5)
+
+    async def scenario():
+        batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
+        batcher.start()
+        try:
+            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
+            await until(lambda: len(calls) == 1)
+            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
+            await asyncio.sleep(0)
+            release.set()
+            outcomes = await asyncio.wait_for(asyncio.gather(first, *behind, return_exceptions=True), 10)
+            after, _ = await batcher.predict(inputs[:1])
+            return outcomes, after
+        finally:
+            await batcher.stop()
+
+    outcomes, after = asyncio.run(scenario())
+    assert calls == [1, 4, 1]
+    assert not isinstance(outcomes[0], BaseException)
+    assert all(isinstance(o, InferenceFailed) and "secret" not in str(o) for o in outcomes[1:])
+    np.testing.assert_allclose(after, model.predict(inputs[:1]), atol=1e-3)

@@ -1,6 +1,7 @@
-"""One stream connection: a receive loop that validates and buffers poses, one sender task, one prediction in flight.
+"""One stream connection: a receive loop that validates and buffers poses, one prediction in flight.
 
-A slow reader gets only the newest prediction (a one-slot mailbox), so nothing grows without bound.
+The predicting task sends its prediction itself; while a slow reader holds that send up, newer windows replace
+each other, so such a reader gets only the newest prediction and nothing grows without bound.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from service.stores.memory import Session
 CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG, CLOSE_TRY_LATER = (
     1001, 1003, 1007, 1008, 1009, 1013)
 MAX_CONTROL_BACKLOG = 64
-BINARY_POSES = METRICS.stream_messages.labels(type="pose")  # counted on the hot path: the child looked up once
+MESSAGE_COUNTS = {kind: METRICS.stream_messages.labels(type=kind)  # counted on the hot path: looked up once
+                  for kind in (*MESSAGE_TYPES, "other", "rate_limited")}
 
 
 def _api_error(error: ServiceError | DomainError) -> ServiceError:
@@ -35,28 +37,22 @@ def _api_error(error: ServiceError | DomainError) -> ServiceError:
 
 
 class Outbox:
-    """What a connection still has to send: control messages in order, and only the newest prediction."""
+    """Control messages (errors, notices) still to send, in order: a sender task drains it, so the receive loop
+    never waits on a slow reader. Predictions bypass it (see _predict_pending)."""
 
     def __init__(self) -> None:
         self.control: deque[bytes | str] = deque()
-        self.prediction: bytes | str | None = None
         self.ready = asyncio.Event()
 
-    def put_control(self, message: bytes | str) -> bool:
+    def put(self, message: bytes | str) -> bool:
         if len(self.control) >= MAX_CONTROL_BACKLOG:
             return False
         self.control.append(message)
         self.ready.set()
         return True
 
-    def put_prediction(self, message: bytes | str) -> None:
-        self.prediction = message  # an unsent older prediction is superseded, never queued
-        self.ready.set()
-
-    def take(self) -> bytes | str | None:
-        if self.control:
-            return self.control.popleft()
-        message, self.prediction = self.prediction, None
+    def take(self) -> bytes | str:
+        message = self.control.popleft()
         if not self.control:
             self.ready.clear()
         return message
@@ -122,24 +118,30 @@ class StreamConnection:
             except (RuntimeError, WebSocketDisconnect):  # the peer went away meanwhile
                 pass
 
+    async def _send(self, message: bytes | str) -> bool:
+        """Sends one message under the send lock; False once the stream is closing or its peer has gone."""
+        async with self.send_lock:
+            if self.closed.is_set():
+                return False
+            try:
+                if isinstance(message, bytes):
+                    await self.websocket.send_bytes(message)
+                else:
+                    await self.websocket.send_text(message)
+            except (WebSocketDisconnect, RuntimeError):
+                return False
+        return True
+
     async def _send_loop(self) -> None:
-        try:
-            while True:
-                await self.outbox.ready.wait()
-                message = self.outbox.take()
-                if message is None or self.closed.is_set():
-                    continue
-                async with self.send_lock:
-                    if isinstance(message, bytes):
-                        await self.websocket.send_bytes(message)
-                    else:
-                        await self.websocket.send_text(message)
-        except (WebSocketDisconnect, RuntimeError):
-            pass
+        """Sends the control messages in order."""
+        while True:
+            await self.outbox.ready.wait()
+            if not await self._send(self.outbox.take()):
+                return
 
     async def _control(self, message: str) -> None:
         """Queues an error or notice; a client that does not read them is closed."""
-        if not self.outbox.put_control(message):
+        if not self.outbox.put(message):
             await self.close(CLOSE_POLICY, "not reading its messages")
 
     async def _receive_loop(self) -> None:
@@ -154,7 +156,7 @@ class StreamConnection:
                 await self.close(CLOSE_TOO_BIG, "message too big")
                 return
             if not limit.allow():
-                METRICS.stream_messages.labels(type="rate_limited").inc()
+                MESSAGE_COUNTS["rate_limited"].inc()
                 await self._control(error_message(ErrorCode.rate_limited, "too many messages; slow down"))
                 continue
             if data is not None:
@@ -172,7 +174,7 @@ class StreamConnection:
 
     async def _on_message(self, body) -> None:
         kind = body.get("type") if isinstance(body, dict) else None
-        METRICS.stream_messages.labels(type=kind if kind in MESSAGE_TYPES else "other").inc()
+        MESSAGE_COUNTS[kind if kind in MESSAGE_TYPES else "other"].inc()
         try:
             if kind == "hello":
                 await self._on_hello(body)
@@ -217,7 +219,7 @@ class StreamConnection:
             ready["positions_shape"] = positions_shape
         if self.binary:
             ready["binary"] = binary_layout(hello.uncertainty is not None, fmt.output == "both")
-        self.outbox.put_control(orjson.dumps(ready).decode())
+        self.outbox.put(orjson.dumps(ready).decode())
 
     def _on_pose(self, body: dict) -> None:
         if self.session is None or self.model is None:
@@ -232,7 +234,7 @@ class StreamConnection:
         self._accept(self.session, self.model, seq, pose_joints(body["joints"], joints, fmt.layout))
 
     async def _on_binary_pose(self, session: Session, model: LoadedModel, data: bytes) -> None:
-        BINARY_POSES.inc()
+        MESSAGE_COUNTS["pose"].inc()
         seq = pose_seq(data)  # an error names the pose it answers, where the frame holds a seq
         try:
             seq, pose = decode_pose(data, session.pose_format.joints_in(session.card))
@@ -256,7 +258,8 @@ class StreamConnection:
             self.predicting = asyncio.create_task(self._predict_pending(session, model))
 
     async def _predict_pending(self, session: Session, model: LoadedModel) -> None:
-        """Predicts the newest due window; windows that arrive meanwhile replace each other."""
+        """Predicts the newest due window and sends it; windows that arrive meanwhile replace each other."""
+        latency = METRICS.stream_prediction_seconds.labels(model=session.card.name)
         while self.pending is not None:
             seq, count, window, world, started = self.pending
             self.pending = None
@@ -269,16 +272,17 @@ class StreamConnection:
                 if failure.code == ErrorCode.overloaded:
                     await self.close(CLOSE_TRY_LATER, "overloaded", message)
                     return
-                self.outbox.put_control(message)
+                await self._control(message)
                 continue
             if session.online is not None:
                 forecast = self.engine.adapted(session.online, forecast, count)
             latency_ms = (time.perf_counter() - started) * 1000
-            METRICS.stream_prediction_seconds.labels(model=session.card.name).observe(latency_ms / 1000)
+            latency.observe(latency_ms / 1000)
             prediction: bytes | str
             if self.binary:
                 prediction = encode_prediction(seq, latency_ms, forecast)
             else:
                 body = {"type": "prediction", "seq": seq, **forecast.fields(), "latency_ms": round(latency_ms, 3)}
                 prediction = orjson.dumps(body, option=orjson.OPT_SERIALIZE_NUMPY).decode()
-            self.outbox.put_prediction(prediction)
+            if not await self._send(prediction):
+                return

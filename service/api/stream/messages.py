@@ -45,16 +45,20 @@ def parse_hello(body: dict) -> Hello:
 def pose_joints(joints: object, expected: int, layout: str) -> np.ndarray:
     """A pose message's joints -> a (1, joints, 3) array; a wrong shape raises InvalidPoses naming the joint shapes
     expected and received (values are checked later, with the HTTP path's checks)."""
-    wanted = f"a pose is {expected} joints x 3 numbers ([{expected}][3] for layout {layout})"
     try:
         pose = np.asarray(joints, dtype=np.float64)
     except (ValueError, TypeError):
-        raise InvalidPoses(f"{wanted}; got joints that are not a [joints][3] array of numbers") from None
+        raise InvalidPoses(f"{_wanted(expected, layout)}; got joints that are not a [joints][3] array of "
+                           "numbers") from None
     if pose.shape != (expected, 3):
         got = f"{pose.shape[0]} joints ({shape_text(pose.shape)})" if pose.ndim == 2 and pose.shape[1] == 3 \
             else shape_text(pose.shape)
-        raise InvalidPoses(f"{wanted}; got {got}")
+        raise InvalidPoses(f"{_wanted(expected, layout)}; got {got}")
     return pose[None]
+
+
+def _wanted(expected: int, layout: str) -> str:
+    return f"a pose is {expected} joints x 3 numbers ([{expected}][3] for layout {layout})"
 
 
 def error_message(code: ErrorCode, message: str, seq: int | None = None) -> str:
