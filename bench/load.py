@@ -6,6 +6,7 @@
     python -m bench.load --sessions 40 --duration 600 --rss-every 10  # soak
     python -m bench.load --workers 2 --sweep 60 80 100 --repeats 5  # mgcn-serve --workers 2 (with a Redis)
     python -m bench.load --balancer --sweep 60 80 100 --repeats 5   # two replicas behind HAProxy (and Redis)
+    python -m bench.load --sessions 30 --repeats 3 --floor          # then the same load on the framework floor
 
 Starts mgcn-serve itself (loopback only; with --workers N > 1 or --balancer also a redis-server, and HAProxy
 running deploy/haproxy.cfg), bounded in count and time, and stops by itself. Reports end-to-end latency
@@ -17,7 +18,11 @@ or the model is what fills the cores. Beside them: the mean batch the server for
 host's steal time and the CPU of processes it did not start (/proc/stat): a run where either is over its limit
 is flagged NOT QUIET (bench/host.py). After the runs, with the server stopped, the bare model's sustained
 predictions/s on the server's threads and lanes (bench/ceiling.py) and the efficiency: the streams held x 25 fps
-over that ceiling at their mean batch.
+over that ceiling at their mean batch. With --floor, each run is paired with the same run against
+bench/floor_server.py (the service's uvicorn and FastAPI stack answering each pose with a prediction-sized
+message and doing nothing else), started beside the service and loaded right after it, so that the event loop's
+cost a pose is set beside the part the stack alone takes on the host as it was that minute (a shared host's
+speed can change by 2x between minutes with no steal to show it).
 
 Results go to bench/results/load.json, one key per kind of run (single, sweep, soak, workers, balancer): a
 run replaces the last run of its kind and keeps the others.
@@ -82,11 +87,13 @@ class Deployment:
     """What the load goes to: one mgcn-serve (--workers N), or two replicas behind HAProxy; a Redis where
     sessions must be shared. Every process it starts is measured together."""
 
-    def __init__(self, workers: int, balancer: bool, threads: int | None, extra_env: dict) -> None:
+    def __init__(self, workers: int, balancer: bool, threads: int | None, extra_env: dict,
+                 floor_floats: int | None = None) -> None:
         self.env = {**os.environ, "MGCN_LOG_LEVEL": "warning", "MGCN_MAX_SESSIONS": "10000", **extra_env}
         if threads is not None:
             self.env["MGCN_THREADS"] = str(threads)
         self.workers, self.balancer = workers, balancer
+        self.floor_floats = floor_floats  # set: serve bench/floor_server.py with replies of this many floats
         self.processes: list[subprocess.Popen] = []
 
     def _spawn(self, command: list[str], env: dict) -> subprocess.Popen:
@@ -104,8 +111,9 @@ class Deployment:
             self.env["MGCN_SESSION_STORE"] = f"redis://127.0.0.1:{redis_port}/0"
         replicas = [free_port() for _ in range(2 if self.balancer else 1)]
         for port in replicas:
-            self._spawn([sys.executable, "-m", "service.process.cli", "--port", str(port),
-                         "--workers", str(self.workers)], self.env)
+            server = ["bench.floor_server", "--reply-floats", str(self.floor_floats)] if self.floor_floats \
+                else ["service.process.cli", "--workers", str(self.workers)]
+            self._spawn([sys.executable, "-m", *server, "--port", str(port)], self.env)
         for port in replicas:
             _wait_ready(f"http://127.0.0.1:{port}", "mgcn-serve", self.processes)
         if not self.balancer:
@@ -309,8 +317,9 @@ def flop_ceiling(card: ModelCard, raw: dict) -> float:
     return gemm_peak_gflops(os.cpu_count() or 1) * 1e9 / flops / FPS
 
 
-def markdown_row(r: dict) -> str:
-    return (f"| {r['sessions']} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
+def markdown_row(r: dict, server: str = "") -> str:
+    label = f"{r['sessions']} ({server})" if server else str(r["sessions"])
+    return (f"| {label} | {r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['predictions_per_s']:.0f} | "
           f"{r['dropped']} | {r['late']} | {r['errors'] + r['http_errors']} | {r['rss_start_mib']:.0f} -> "
           f"{r['rss_end_mib']:.0f} | {r['server_cpu_us_per_message']:.0f} | {r['server_cores']:.2f} | "
           f"{r['event_loop_cores']:.2f} | {r['event_loop_cpu_us_per_pose']:.0f} | "
@@ -350,27 +359,20 @@ def main() -> None:
     add_server_env_flag(parser)
     parser.add_argument("--workers", type=int, default=1, help="mgcn-serve --workers (more than one: with Redis)")
     parser.add_argument("--balancer", action="store_true", help="two replicas behind HAProxy (deploy/haproxy.cfg)")
+    parser.add_argument("--floor", action="store_true",
+                        help="then the same runs on the framework floor (bench/floor_server.py); one worker only")
     parser.add_argument("--json", type=Path, default=RESULTS / "load.json",
                         help="the results document; this run replaces its kind's key (default: %(default)s)")
     args = parser.parse_args()
+    if args.floor and (args.workers > 1 or args.balancer):
+        parser.error("--floor compares one process with the floor: leave out --workers and --balancer")
     duration = min(args.duration, 900.0)
     card, raw_card = read_card(args.model)
     deployment = Deployment(args.workers, args.balancer, args.threads, server_env(args))
-    port = deployment.start()
-    results = []
-    try:
-        print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
-              "server CPU us/message | server cores | of which event loops | event loop us/pose | "
-              "inference lanes us/prediction | load client cores | mean batch | steal | other cores |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
-        counts = [s for _ in range(max(1, args.repeats)) for s in args.sweep or [args.sessions]]
-        for sessions in tqdm(counts, desc="load runs", unit="run"):
-            result = run_event_loop(run_load(port, deployment, sessions, duration, card, args.http_rate,
-                                             args.rss_every))
-            results.append(result)
-            tqdm.write(markdown_row(result))
-    finally:
-        deployment.stop()
+    counts = [s for _ in range(max(1, args.repeats)) for s in args.sweep or [args.sessions]]
+    floor_server = Deployment(1, False, args.threads, server_env(args), card.horizon * card.joints * 3) \
+        if args.floor else None
+    results, floor = load_runs(deployment, floor_server, counts, duration, card, args)
     summary = summarise(results)
     if args.repeats > 1:
         print_summary(summary)
@@ -389,14 +391,53 @@ def main() -> None:
         print(f"bare model, {settings.inference_lanes} lanes x {settings.threads} threads, predictions/s by batch: "
               f"{model_ceiling}; efficiency (streams held x {FPS} / the ceiling at their mean batch): "
               f"{'none' if efficiency is None else f'{100 * efficiency:.0f}%'}")
-    starved = [r["sessions"] for r in results if not r["host"]["quiet"]]
+    if floor:
+        print_floor(results, floor)
+    starved = [r["sessions"] for r in results + floor if not r["host"]["quiet"]]
     if starved:
         print(f"NOT QUIET: steal or other processes' CPU over the limits in the runs of {sorted(set(starved))} "
               f"sessions (bench/host.py): do not report these numbers")
     update_key(args.json, run_kind(args, duration),
                {"model": args.model, "workers": args.workers, "balancer": args.balancer, "runs": results,
                 "summary": summary, "largest_n": max(held) if held else None, "flop_ceiling_sessions": flop_sessions,
-                "model_ceiling_per_s": model_ceiling, "efficiency": efficiency, "quiet": not starved})
+                "model_ceiling_per_s": model_ceiling, "efficiency": efficiency, "floor_runs": floor or None,
+                "quiet": not starved})
+
+
+def load_runs(deployment: Deployment, floor_server: Deployment | None, counts: list[int], duration: float,
+              card: ModelCard, args: argparse.Namespace) -> tuple[list[dict], list[dict]]:
+    """Starts the deployment (and the floor's server), runs each session count in turn against it and then
+    against the floor (a table row each), stops them: (the deployment's runs, the floor's)."""
+    targets = [deployment] + ([floor_server] if floor_server else [])
+    ports = [target.start() for target in targets]
+    runs: list[list[dict]] = [[] for _ in targets]
+    try:
+        print("| sessions | p50 ms | p99 ms | predictions/s | dropped | late > 40 ms | errors | server RSS MiB | "
+              "server CPU us/message | server cores | of which event loops | event loop us/pose | "
+              "inference lanes us/prediction | load client cores | mean batch | steal | other cores |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|", flush=True)
+        for sessions, index in tqdm([(s, i) for s in counts for i in range(len(targets))], desc="load runs",
+                                    unit="run"):
+            result = run_event_loop(run_load(ports[index], targets[index], sessions, duration, card,
+                                             args.http_rate, args.rss_every))
+            runs[index].append(result)
+            tqdm.write(markdown_row(result, "floor" if index else ""))
+    finally:
+        for target in targets:
+            target.stop()
+    return runs[0], runs[1] if floor_server else []
+
+
+def print_floor(results: list[dict], floor: list[dict]) -> None:
+    """The event loop's cost a pose against the floor's, per session count: medians over the runs, and the
+    median ratio of each run to its paired floor run (the two ran a minute apart, on the host as it was then)."""
+    for sessions in sorted({r["sessions"] for r in results}):
+        pairs = [(r["event_loop_cpu_us_per_pose"], f["event_loop_cpu_us_per_pose"])
+                 for r, f in zip(results, floor) if r["sessions"] == sessions]
+        ours, stack = (float(np.median(side)) for side in zip(*pairs))
+        ratio = float(np.median([o / f for o, f in pairs]))
+        print(f"{sessions} streams: event loop {ours:.0f} us a pose, the framework floor {stack:.0f} us; "
+              f"paired runs {ratio:.2f}x the floor")
 
 
 def server_settings(env: dict[str, str]) -> Settings:

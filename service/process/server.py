@@ -76,16 +76,21 @@ def serve_on(settings: Settings, sockets: list[socket.socket] | None = None) -> 
         log.error("cannot serve: %s", error)
         sys.exit(f"mgcn-serve: cannot serve: {error}")
     app = create_app(settings, registry)
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
-                            ws=settings.ws_implementation, ws_max_size=settings.max_body_bytes,
-                            ws_per_message_deflate=settings.ws_compression,
-                            # uvicorn annotates int | None but hands it to asyncio.timeout(), which takes
-                            # float seconds: the annotation is narrower than what uvicorn accepts
-                            timeout_graceful_shutdown=settings.shutdown_timeout_s,  # type: ignore[arg-type]
-                            access_log=False, lifespan="on")
-    server = GracefulServer(config, app, sorted(registry.models), settings.drain_s)
+    server = GracefulServer(uvicorn_config(app, settings), app, sorted(registry.models), settings.drain_s)
     server.run(sockets=sockets)  # uvicorn picks uvloop and httptools, which the install brings
     sys.exit(0 if server.started else 1)
+
+
+def uvicorn_config(app, settings: Settings) -> uvicorn.Config:
+    """How uvicorn serves the app: the websocket protocol and its limits from the settings, no access log (also
+    the framework floor's server, bench/floor_server.py, so the two are served alike)."""
+    return uvicorn.Config(app, host=settings.host, port=settings.port, log_config=None,
+                          ws=settings.ws_implementation, ws_max_size=settings.max_body_bytes,
+                          ws_per_message_deflate=settings.ws_compression,
+                          # uvicorn annotates int | None but hands it to asyncio.timeout(), which takes
+                          # float seconds: the annotation is narrower than what uvicorn accepts
+                          timeout_graceful_shutdown=settings.shutdown_timeout_s,  # type: ignore[arg-type]
+                          access_log=False, lifespan="on")
 
 
 def bind(settings: Settings) -> socket.socket:

@@ -1,7 +1,9 @@
 """Inference lanes: threads that run model calls off the event loop.
 
 A call is a tuple on a C-level queue and its result one callback on the loop, so a hop costs the loop less than
-`run_in_executor` (no concurrent.futures Future to create, lock and chain to an asyncio one).
+`run_in_executor` (no concurrent.futures Future to create, lock and chain to an asyncio one). A call goes to
+the idle lane that finished last: under light load one lane takes nearly every call and its core's caches stay
+warm with the model, instead of each call waking a lane that has sat idle longest.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-_STOP = None  # a lane that takes this from the queue ends
+_STOP = None  # a lane that takes this from its queue ends
 
 
 def _settle(future: asyncio.Future, result: Any, error: BaseException | None) -> None:
@@ -25,24 +27,27 @@ def _settle(future: asyncio.Future, result: Any, error: BaseException | None) ->
 
 
 class Lanes:
-    """`count` threads taking calls in order, started by the first call; a call's result (or exception) settles its
-    future on its loop."""
+    """`count` threads, started by the first call, each taking its own calls in order; a call's result (or
+    exception) settles its future on its loop. With no lane idle a call waits behind the shortest backlog."""
 
     def __init__(self, count: int, name: str) -> None:
         self.count, self.name = count, name
-        self._calls: queue.SimpleQueue = queue.SimpleQueue()
+        self._calls: list[queue.SimpleQueue] = [queue.SimpleQueue() for _ in range(count)]
+        self._lock = threading.Lock()
+        self._idle = list(range(count - 1, -1, -1))  # a stack: the lane that finished last is taken first
+        self._backlog = [0] * count
         self._threads: list[threading.Thread] = []
 
     def _start(self) -> None:
-        self._threads = [threading.Thread(target=self._work, name=f"{self.name}_{i}", daemon=True)
-                         for i in range(self.count)]
+        self._threads = [threading.Thread(target=self._work, args=(lane,), name=f"{self.name}_{lane}", daemon=True)
+                         for lane in range(self.count)]
         for thread in self._threads:
             thread.start()
 
     def stop(self) -> None:
         """Ends every lane after the calls queued before this; waits for them."""
-        for _ in self._threads:
-            self._calls.put(_STOP)
+        for calls in self._calls[:len(self._threads)]:
+            calls.put(_STOP)
         for thread in self._threads:
             thread.join()
         self._threads = []
@@ -53,16 +58,24 @@ class Lanes:
             self._start()
         loop = asyncio.get_running_loop()
         future = loop.create_future()
-        self._calls.put((loop, future, function, args))
+        with self._lock:
+            lane = self._idle.pop() if self._idle else min(range(self.count), key=self._backlog.__getitem__)
+            self._backlog[lane] += 1
+        self._calls[lane].put((loop, future, function, args))
         return future
 
-    def _work(self) -> None:
-        while (call := self._calls.get()) is not _STOP:
+    def _work(self, lane: int) -> None:
+        calls = self._calls[lane]
+        while (call := calls.get()) is not _STOP:
             loop, future, function, args = call
             try:
                 result, error = function(*args), None
             except Exception as failure:  # handed to the caller; the lane lives on
                 result, error = None, failure
+            with self._lock:  # idle again before its caller hears, so the caller's next call can take it
+                self._backlog[lane] -= 1
+                if not self._backlog[lane]:
+                    self._idle.append(lane)
             try:
                 loop.call_soon_threadsafe(_settle, future, result, error)
             except RuntimeError:  # the loop closed meanwhile: nobody is waiting any more

@@ -42,3 +42,20 @@ def test_a_few_streaming_sessions_get_their_predictions_without_errors(tmp_path,
     # the server's CPU splits into its event loops and its inference lanes, and both did work
     assert 0 < run["event_loop_cores"] < run["server_cores"]
     assert run["event_loop_cpu_us_per_pose"] > 0 and run["other_threads_cpu_us_per_prediction"] > 0
+
+
+def test_the_floor_runs_pair_each_run_and_answer_every_pose(tmp_path):
+    """--floor: each run is paired with one against the framework floor, which answers every pose the service
+    would (from the 10th of a stream on) with a prediction the load generator can read, so the two event loops'
+    costs compare like for like."""
+    out = tmp_path / "load.json"
+    result = subprocess.run([sys.executable, "-m", "bench.load", "--sessions", "3", "--duration", "3", "--repeats",
+                             "2", "--http-rate", "0", "--floor", "--json", str(out)], cwd=ROOT,
+                            capture_output=True, text=True, timeout=240, check=False)
+    assert result.returncode == 0, result.stdout + result.stderr
+    document = json.loads(out.read_text())["single"]
+    assert len(document["runs"]) == len(document["floor_runs"]) == 2
+    for floor in document["floor_runs"]:
+        assert floor["errors"] == 0 and 0 < floor["received"] <= floor["expected"]
+        assert floor["event_loop_cpu_us_per_pose"] > 0 and floor["mean_batch"] is None
+    assert "x the floor" in result.stdout
