@@ -28,12 +28,15 @@ def _settle(future: asyncio.Future, result: Any, error: BaseException | None) ->
 
 class Lanes:
     """`count` threads, started by the first call, each taking its own calls in order; a call's result (or
-    exception) settles its future on its loop. With no lane idle a call waits behind the shortest backlog."""
+    exception) settles its future on its loop. With no lane idle a call waits behind the shortest backlog.
+
+    Which lanes are idle is kept on the event loop alone (a call is made there, and its result handled there),
+    so the loop shares no lock with the lanes. One event loop makes a Lanes' calls.
+    """
 
     def __init__(self, count: int, name: str) -> None:
         self.count, self.name = count, name
         self._calls: list[queue.SimpleQueue] = [queue.SimpleQueue() for _ in range(count)]
-        self._lock = threading.Lock()
         self._idle = list(range(count - 1, -1, -1))  # a stack: the lane that finished last is taken first
         self._backlog = [0] * count
         self._threads: list[threading.Thread] = []
@@ -56,27 +59,28 @@ class Lanes:
         """`function(*args)` on a lane; await the future for its result."""
         if not self._threads:
             self._start()
-        loop = asyncio.get_running_loop()
-        future = loop.create_future()
-        with self._lock:
-            lane = self._idle.pop() if self._idle else min(range(self.count), key=self._backlog.__getitem__)
-            self._backlog[lane] += 1
-        self._calls[lane].put((loop, future, function, args))
+        future = asyncio.get_running_loop().create_future()
+        lane = self._idle.pop() if self._idle else min(range(self.count), key=self._backlog.__getitem__)
+        self._backlog[lane] += 1
+        self._calls[lane].put((future, function, args))
         return future
+
+    def _done(self, future: asyncio.Future, lane: int, result: Any, error: BaseException | None) -> None:
+        """On the loop: the lane is idle again (before its caller hears, so the caller's next call takes it)."""
+        self._backlog[lane] -= 1
+        if not self._backlog[lane]:
+            self._idle.append(lane)
+        _settle(future, result, error)
 
     def _work(self, lane: int) -> None:
         calls = self._calls[lane]
         while (call := calls.get()) is not _STOP:
-            loop, future, function, args = call
+            future, function, args = call
             try:
                 result, error = function(*args), None
             except Exception as failure:  # handed to the caller; the lane lives on
                 result, error = None, failure
-            with self._lock:  # idle again before its caller hears, so the caller's next call can take it
-                self._backlog[lane] -= 1
-                if not self._backlog[lane]:
-                    self._idle.append(lane)
             try:
-                loop.call_soon_threadsafe(_settle, future, result, error)
+                future.get_loop().call_soon_threadsafe(self._done, future, lane, result, error)
             except RuntimeError:  # the loop closed meanwhile: nobody is waiting any more
                 pass
