@@ -98,20 +98,41 @@ async def until(condition, timeout_s: float = 10.0) -> None:
         await asyncio.sleep(0.001)
 
 
-def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_are_busy(registry, monkeypatch):
-    """The order of events decides, not their timing: the second call holds the lane until the eight behind it
-    are queued, so the machine's speed cannot change which batches form."""
+def hold_call(monkeypatch, held: int, each=lambda call: None) -> tuple[list[int], threading.Event]:
+    """Patches the model call: call number `held` holds its lane until the event is set; `each(call number)` then
+    runs in every call (a delay, a failure). Returns the batch size of each call so far, and the event."""
     real_predict = LoadedModel.predict
     sizes: list[int] = []
     release = threading.Event()
 
-    def held(self, batch):
+    def held_call(self, batch):
         sizes.append(len(batch))
-        if len(sizes) == 2:
+        if len(sizes) == held:
             release.wait(10)
+        each(len(sizes))
         return real_predict(self, batch)
 
-    monkeypatch.setattr(LoadedModel, "predict", held)
+    monkeypatch.setattr(LoadedModel, "predict", held_call)
+    return sizes, release
+
+
+async def queue_behind_held_call(batcher: MicroBatcher, inputs: np.ndarray, sizes: list[int],
+                                 release: threading.Event, held_s: float = 0.0) -> list[asyncio.Future]:
+    """inputs[0] takes the next (held) call; the others queue behind it while it holds the lane for `held_s`, then
+    it is released. Their futures, the held one first."""
+    calls = len(sizes) + 1
+    first = asyncio.ensure_future(batcher.predict(inputs[:1]))
+    await until(lambda: len(sizes) == calls)  # the lane is busy with it now
+    behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
+    await asyncio.sleep(held_s)  # each of them has queued (tasks run before the loop comes back here)
+    release.set()
+    return [first, *behind]
+
+
+def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_are_busy(registry, monkeypatch):
+    """The order of events decides, not their timing: the second call holds the lane until the eight behind it
+    are queued, so the machine's speed cannot change which batches form."""
+    sizes, release = hold_call(monkeypatch, held=2)
     model, inputs = windows(registry, 9)
 
     async def scenario() -> list[np.ndarray]:
@@ -119,12 +140,7 @@ def test_a_lone_window_is_dispatched_at_once_and_batches_form_only_while_lanes_a
         batcher.start()
         try:
             alone, _ = await batcher.predict(inputs[:1])  # idle lane: run at once, alone, no batch to fill
-            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
-            await until(lambda: len(sizes) == 2)  # the lane is busy with it now
-            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
-            await asyncio.sleep(0)  # each of them has queued (tasks run before the loop comes back here)
-            release.set()
-            answers = await asyncio.gather(first, *behind)
+            answers = await asyncio.gather(*await queue_behind_held_call(batcher, inputs, sizes, release))
         finally:
             await batcher.stop()
         return [alone, *(rows for rows, _ in answers)]
@@ -140,29 +156,14 @@ def test_each_answer_times_its_wait_for_a_lane_and_its_batch_model_call(registry
     nothing; windows queued behind a call that held the lane for HOLD_S waited at least that, then shared one
     batch's call. Only lower bounds and orderings, which a busy machine cannot break (it only adds time)."""
     hold_s, call_s = 0.2, 0.05
-    real_predict = LoadedModel.predict
-    calls: list[int] = []
-    release = threading.Event()
-
-    def slow(self, batch):
-        calls.append(len(batch))
-        if len(calls) == 1:
-            release.wait(10)  # the first call holds the lane while the others queue behind it
-        time.sleep(call_s)
-        return real_predict(self, batch)
-
-    monkeypatch.setattr(LoadedModel, "predict", slow)
+    calls, release = hold_call(monkeypatch, held=1, each=lambda _: time.sleep(call_s))
     model, inputs = windows(registry, 5)
 
     async def scenario():
         batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
         batcher.start()
         try:
-            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
-            await until(lambda: len(calls) == 1)  # the lane is busy with the first: these queue behind it
-            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
-            await asyncio.sleep(hold_s)
-            release.set()
+            first, *behind = await queue_behind_held_call(batcher, inputs, calls, release, hold_s)
             queued = await asyncio.gather(*behind)
             return (await first)[1][0], [timings[0] for _, timings in queued]
         finally:
@@ -203,31 +204,19 @@ def test_default_lanes_follow_the_cores_this_process_may_use():
 def test_a_failed_batch_answers_each_of_its_callers_and_the_lanes_serve_on(registry, monkeypatch):
     """The batch is the four windows queued behind a held call; its failure reaches every one of them as
     InferenceFailed (nothing of the model's message), and the next window is answered."""
-    real_predict = LoadedModel.predict
-    calls: list[int] = []
-    release = threading.Event()
-
-    def failing_batch(self, batch):
-        calls.append(len(batch))
-        if len(calls) == 1:
-            release.wait(10)
-        if len(calls) == 2:
+    def fail_the_batch(call: int) -> None:
+        if call == 2:
             raise RuntimeError("simulated onnxruntime failure in /secret/path")
-        return real_predict(self, batch)
 
-    monkeypatch.setattr(LoadedModel, "predict", failing_batch)
+    calls, release = hold_call(monkeypatch, held=1, each=fail_the_batch)
     model, inputs = windows(registry, 5)
 
     async def scenario():
         batcher = MicroBatcher(model, max_batch=8, max_queue=256, lanes=1)
         batcher.start()
         try:
-            first = asyncio.ensure_future(batcher.predict(inputs[:1]))
-            await until(lambda: len(calls) == 1)
-            behind = [asyncio.ensure_future(batcher.predict(w[None])) for w in inputs[1:]]
-            await asyncio.sleep(0)
-            release.set()
-            outcomes = await asyncio.wait_for(asyncio.gather(first, *behind, return_exceptions=True), 10)
+            calls_made = await queue_behind_held_call(batcher, inputs, calls, release)
+            outcomes = await asyncio.wait_for(asyncio.gather(*calls_made, return_exceptions=True), 10)
             after, _ = await batcher.predict(inputs[:1])
             return outcomes, after
         finally:
