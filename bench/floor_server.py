@@ -15,7 +15,7 @@ import argparse
 import uvicorn
 from fastapi import FastAPI, Response, WebSocket, WebSocketDisconnect
 
-from service.api.stream.codec import PREDICTION_HEADER
+from service.api.stream.codec import POSE_HEADER, PREDICTION_HEADER
 from service.process.server import uvicorn_config
 from service.settings import Settings
 
@@ -26,8 +26,8 @@ OBSERVED = 10  # the service answers a stream from its 10th pose on (a full wind
 def floor_app(reply_floats: int) -> FastAPI:
     """The floor's app; each prediction carries `reply_floats` float32 zeros after the header."""
     app = FastAPI()
-    body = bytes(reply_floats * FLOAT32_BYTES)
-    seq_bytes = 8  # the pose's and the prediction's header both start with the little-endian int64 seq
+    # a pose's header is its int64 seq, which also starts a prediction's header: the rest is the same each time
+    after_seq = PREDICTION_HEADER.pack(0, 0.0)[POSE_HEADER.size:] + bytes(reply_floats * FLOAT32_BYTES)
 
     @app.get("/readyz")
     async def ready() -> dict:
@@ -53,7 +53,7 @@ def floor_app(reply_floats: int) -> FastAPI:
                 poses += 1
                 if poses < OBSERVED:
                     continue
-                await websocket.send_bytes(pose[:seq_bytes] + PREDICTION_HEADER.pack(0, 0.0)[seq_bytes:] + body)
+                await websocket.send_bytes(pose[:POSE_HEADER.size] + after_seq)
         except WebSocketDisconnect:
             pass
 
