@@ -3,18 +3,30 @@ that handle cards without torch."""
 
 from __future__ import annotations
 
+import argparse
 import json
 from collections.abc import Iterable
 from pathlib import Path
 
 import onnx
 
-from model.data.sequences import DatasetSpec
+from model.data.sequences import DatasetSpec, actions_without_files, get_dataset
 
 
 def trained_folders(card: dict) -> list[str] | None:
     """The folders (subjects) the card's network trained on; None where an older card does not say."""
     return card.get("training", {}).get("data", {}).get("folders")
+
+
+def note_untrained_actions(card: dict, root: Path | None = None) -> list[str]:
+    """Writes into the card's training record the actions its training folders have no file of (motions the
+    model never saw, so a user knows which of its accuracy numbers are of unseen motion); returns them. A weight
+    average's record names its runs instead, and is left as it is."""
+    data = card["training"].get("data")
+    if data is None:
+        return []
+    data["actions_without_files"] = actions_without_files(get_dataset(card["dataset"]), data["folders"], root)
+    return data["actions_without_files"]
 
 
 def validation_held_out(spec: DatasetSpec, trained: Iterable[str]) -> bool:
@@ -36,3 +48,22 @@ def attach_card(path: Path, card: dict) -> None:
     onnx.save(model, str(path))
     onnx.checker.check_model(str(path), full_check=True)
     path.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m model.cards", description="Write into exported models' cards "
+                                     "the actions their training folders have no file of (mgcn-export does this "
+                                     "for every model it writes).")
+    parser.add_argument("models", type=Path, nargs="+", help="exported .onnx files (cards rewritten in place)")
+    parser.add_argument("--data-root", type=Path, default=None)
+    args = parser.parse_args(argv)
+    for path in args.models:
+        card = json.loads(path.with_suffix(".json").read_text())
+        untrained = note_untrained_actions(card, args.data_root)
+        attach_card(path, card)
+        said = f"no training file of {', '.join(untrained)}" if untrained else "a training file of every action"
+        print(f"{path.name}: {said}")
+
+
+if __name__ == "__main__":
+    main()

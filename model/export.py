@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from model.calibration import calibrate_predictor, calibrate_world
-from model.cards import attach_card, validation_held_out
+from model.cards import attach_card, note_untrained_actions, validation_held_out
 from model.checkpoint import load_checkpoint, torch_predictor
 from model.data import DatasetSpec, Sequence, default_data_root, get_dataset, load_split
 from model.data.sequences import Representation
@@ -302,6 +302,8 @@ def export_checkpoint(checkpoint: Path, out_dir: Path, name: str | None = None, 
         card["calibration"] = calibrate_predictor(predict, spec, sequences, horizon)
         world = load_split(spec, "val", data_root or default_data_root(), representation="world")
         card["calibration"]["world"] = calibrate_world([(predict, world)], card, horizon)
+    if sequences is not None:
+        note_untrained_actions(card, data_root)
     if representation == "positions" and spec.skeleton.keypoint_layouts:
         try:
             card["skeleton"]["keypoint_layouts"] = fit_layouts(spec.skeleton, training_sequences(card, data_root))

@@ -16,7 +16,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bench.records import command_line
-from model.data import get_dataset, load_split
+from model.data import actions_without_files, get_dataset, load_split
 from model.evaluate import first_frames, load_predictor
 from model.evaluation import evaluate
 
@@ -38,11 +38,13 @@ PAPER = {
 }
 
 
-def ours(short_model: Path, long_model: Path, data_root: Path | None = None) -> dict[str, tuple[float, ...]]:
-    """{action: (80, 160, 320, 400, 1000 ms)} on the official windows, for the actions with a test file."""
+def ours(short_model: Path, long_model: Path,
+         data_root: Path | None = None) -> tuple[dict[str, tuple[float, ...]], dict[str, tuple[float, ...]]]:
+    """({action: (80, 160, 320, 400, 1000 ms)} of the models, the same of zero velocity) on the official windows,
+    for the actions with a test file."""
     spec = get_dataset("cmu")
     sequences = load_split(spec, "test", data_root)
-    columns: dict[str, list[float]] = {}
+    columns: dict[str, dict[str, list[float]]] = {"model": {}, "zero_velocity": {}}
     for path, wanted in tqdm(((short_model, SHORT_MS), (long_model, (LONG_MS,))), desc="models", unit="model"):
         predict, about = load_predictor(path)
         horizon = 10 if wanted == SHORT_MS else 25
@@ -53,12 +55,17 @@ def ours(short_model: Path, long_model: Path, data_root: Path | None = None) -> 
         table = evaluate(predict, spec, sequences, horizon, ("cmu",))["cmu"]
         for action, entry in table.items():
             if action != "average" and not entry.get("missing"):
-                columns.setdefault(action, []).extend(entry["model"]["full"][ms] for ms in wanted)
-    return {action: tuple(values) for action, values in columns.items()}
+                for name, values in columns.items():
+                    values.setdefault(action, []).extend(entry[name]["full"][ms] for ms in wanted)
+    model, still = ({action: tuple(v) for action, v in values.items()} for values in columns.values())
+    return model, still
 
 
-def markdown(measured: dict[str, tuple[float, ...]], label: str) -> str:
-    rows = {label: measured, **PAPER}
+def markdown(measured: dict[str, tuple[float, ...]], zero: dict[str, tuple[float, ...]], label: str,
+             untrained: list[str]) -> str:
+    """The table, zero velocity beside the models; `untrained` actions (no training file) are marked and left
+    out of one of the averages, as the models never saw that motion."""
+    rows = {label: measured, "zero velocity": zero, **PAPER}
     header = "| action | " + " | ".join(f"{name} 80 / 160 / 320 / 400 / 1000" for name in rows) + " |"
     lines = [header, "|---|" + "---|" * len(rows)]
 
@@ -66,12 +73,20 @@ def markdown(measured: dict[str, tuple[float, ...]], label: str) -> str:
         return " / ".join(f"{v:.1f}" for v in values) if values else absent
 
     for action in PAPER["LTD 3D"]:
-        lines.append(f"| {action} | " + " | ".join(cells(r.get(action)) for r in rows.values()) + " |")
+        name = f"{action} (no training file here)" if action in untrained else action
+        lines.append(f"| {name} | " + " | ".join(cells(r.get(action)) for r in rows.values()) + " |")
+    trained = [a for a in measured if a not in untrained]
     for name, actions in (("average, the 8 actions", list(PAPER["LTD 3D"])),
-                          (f"**average, the {len(measured)} with test files here**", list(measured))):
+                          (f"**average, the {len(measured)} with test files here**", list(measured)),
+                          (f"average, the {len(trained)} with training and test files here", trained)):
         averages = [tuple(np.mean([r[a] for a in actions], axis=0)) if all(a in r for a in actions) else None
                     for r in rows.values()]
         lines.append(f"| {name} | " + " | ".join(cells(a, "not every action here") for a in averages) + " |")
+    worse = [f"{action} at {ms} ms" for action in measured
+             for ms, ours_mm, still_mm in zip((*SHORT_MS, LONG_MS), measured[action], zero[action])
+             if ours_mm > still_mm]
+    lines.append("")
+    lines.append(f"Above zero velocity: {', '.join(worse)}." if worse else "Below zero velocity everywhere.")
     return "\n".join(lines)
 
 
@@ -82,7 +97,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
     label = f"{args.short_model.stem}" + ("" if args.long_model == args.short_model else f" + {args.long_model.stem}")
-    print(markdown(ours(args.short_model, args.long_model, args.data_root), label))
+    untrained = actions_without_files(get_dataset("cmu"), ["train"], args.data_root)
+    print(markdown(*ours(args.short_model, args.long_model, args.data_root), label, untrained))
 
 
 if __name__ == "__main__":

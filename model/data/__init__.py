@@ -4,10 +4,12 @@ from model.data.sequences import (
     DATASETS,
     DatasetSpec,
     Sequence,
+    actions_without_files,
     default_data_root,
     get_dataset,
     load_sequences,
     load_split,
 )
 
-__all__ = ["DATASETS", "DatasetSpec", "Sequence", "default_data_root", "get_dataset", "load_sequences", "load_split"]
+__all__ = ["DATASETS", "DatasetSpec", "Sequence", "actions_without_files", "default_data_root", "get_dataset",
+           "load_sequences", "load_split"]

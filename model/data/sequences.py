@@ -119,6 +119,34 @@ def _subaction_files(folder: Path, action: str, expected: tuple[int, ...] | None
     return {n: found[n] for n in sorted(found) if expected is None or n in expected}
 
 
+def actions_without_files(spec: DatasetSpec, folders: tuple[str, ...] | list[str],
+                          root: Path | None = None) -> list[str]:
+    """The dataset's actions that have no file in any of these folders: a model trained on them never saw those
+    motions (CMU's washwindow has no training file). Only file names are read."""
+    present = {action for folder in _data_folders(spec, folders, root) for action in spec.actions
+               if _subaction_files(_action_folder(spec, folder, action), action, None)}
+    return [action for action in spec.actions if action not in present]
+
+
+def _data_folders(spec: DatasetSpec, folders: tuple[str, ...] | list[str], root: Path | None) -> list[Path]:
+    """Folder names (or paths of folders that exist) -> the folders under the data root."""
+    root = Path(root) if root is not None else default_data_root()
+    found = []
+    for folder_name in folders:
+        folder = Path(folder_name)
+        if not folder.is_dir():
+            folder = root / spec.directory / folder_name
+        if not folder.is_dir():
+            raise FileNotFoundError(f"no data folder {folder} (set MGCN_DATA_ROOT, or --data-root, to the folder "
+                                    f"that holds {spec.directory}/)")
+        found.append(folder)
+    return found
+
+
+def _action_folder(spec: DatasetSpec, folder: Path, action: str) -> Path:
+    return folder / action if spec.name == "cmu" else folder
+
+
 def load_sequences(
     spec: DatasetSpec,
     folders: tuple[str, ...] | list[str],
@@ -136,18 +164,11 @@ def load_sequences(
     if phases not in range(1, FRAME_STEP + 1):
         raise ValueError(f"phases must be 1 to {FRAME_STEP}, got {phases}")
     convert = CONVERTERS[representation]
-    root = Path(root) if root is not None else default_data_root()
     sequences = []
-    for folder_name in folders:
-        folder = Path(folder_name)
-        if not folder.is_dir():
-            folder = root / spec.directory / folder_name
-        if not folder.is_dir():
-            raise FileNotFoundError(f"no data folder {folder} (set MGCN_DATA_ROOT, or --data-root, to the folder "
-                                    f"that holds {spec.directory}/)")
+    for folder in _data_folders(spec, folders, root):
         for action in actions or spec.actions:
-            action_folder = folder / action if spec.name == "cmu" else folder
-            for subaction, path in _subaction_files(action_folder, action, spec.subactions).items():
+            for subaction, path in _subaction_files(_action_folder(spec, folder, action), action,
+                                                    spec.subactions).items():
                 rows = read_rows(path, spec.skeleton.values_per_frame)
                 sequences += [Sequence(folder.name, action, subaction, convert(rows[phase:], spec.skeleton), phase)
                               for phase in range(phases)]

@@ -58,7 +58,7 @@ def list_models(engine: EngineDep) -> Response:
             "world_root_path": root_path.name if (root_path := registry.root_path_for(card)) else None,
             "pose_frame": card.pose_frame,
             "dataset": card.dataset, "preset": card.preset,
-            "accuracy": card.validation,
+            "accuracy": card.validation, "untrained_actions": card.untrained_actions,
             "uncertainty_levels": card.calibration.levels if card.calibration else [],
         })
     defaults = {str(h): registry.resolve(None, h).card.name for h in registry.horizons()}

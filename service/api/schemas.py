@@ -163,6 +163,8 @@ class ModelInfo(BaseModel):
     preset: str
     accuracy: dict | None = Field(None, description="validation MPJPE (mm) from the model card; "
                                  "held_out false: the model trained on that subject too (in-sample)")
+    untrained_actions: list[str] = Field([], description="the dataset's actions its training data has no file of: "
+                                         "motion it never saw (CMU: washwindow), its accuracy there unlike the rest")
     uncertainty_levels: list[float] = Field([], description="calibrated coverages; any between the first and the "
                                                             "last may be asked ([]: not calibrated)")
 

@@ -120,6 +120,7 @@ class ModelCard:
     joined_from: str | None = None  # ... or a joined forecast: the shorter network whose frames open it
     keypoint_layouts: dict[str, KeypointLayout] = field(default_factory=dict)  # position models' other layouts
     pose_frame: str = "model"  # the frame it trained in: "model", or "upright" (tilt kept: world-frame requests)
+    untrained_actions: tuple[str, ...] = ()  # the dataset's actions with no training file: motion it never saw
     full_tree_names: tuple[str, ...] = ()
 
     @property
@@ -183,6 +184,8 @@ class ModelCard:
                 passes=int(card.get("passes", 2 if card.get("mirror_average") else 1)),
                 joined_from=str(card["joined"]["first_frames"]["checkpoint"]) if card.get("joined") else None,
                 pose_frame=str(card.get("pose_frame", "model")),
+                untrained_actions=tuple(str(a) for a in card.get("training", {}).get("data", {})
+                                        .get("actions_without_files", ())),
             )
             if result.pose_frame not in ("model", "upright"):
                 raise ValueError(f"pose_frame {result.pose_frame!r}, expected 'model' or 'upright'")

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from model.data import get_dataset, load_sequences, load_split
+from model.data import actions_without_files, get_dataset, load_sequences, load_split
 from model.data.expmap_text import MalformedFileError, read_rows, rows_to_positions
 
 
@@ -74,6 +74,19 @@ def test_a_wrong_column_count_is_an_error(tmp_path):
 def test_a_missing_folder_is_an_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="S42"):
         load_sequences(get_dataset("h36m"), ["S42"], tmp_path)
+
+
+def test_the_actions_without_a_file_are_those_no_folder_has_a_recording_of(tmp_path):
+    spec = get_dataset("cmu")
+    for folder, action, name in (("train", "walking", "walking_1.txt.gz"), ("train", "jumping", "jumping_a.txt"),
+                                 ("extra", "soccer", "soccer_2.txt")):
+        (tmp_path / "cmu_mocap" / folder / action).mkdir(parents=True)
+        write_motion(tmp_path / "cmu_mocap" / folder / action / name, 8, 117)
+    unseen = [a for a in spec.actions if a != "walking"]
+    assert actions_without_files(spec, ["train"], tmp_path) == unseen  # "jumping_a" is not a recording's name
+    assert actions_without_files(spec, ["train", "extra"], tmp_path) == [a for a in unseen if a != "soccer"]
+    with pytest.raises(FileNotFoundError, match="S42"):
+        actions_without_files(get_dataset("h36m"), ["S42"], tmp_path)
 
 
 def test_cmu_validation_holds_out_the_last_training_file(tmp_path):

@@ -92,6 +92,29 @@ def test_a_card_says_which_subjects_and_actions_its_network_trained_on():
             assert record["data"]["folders"] == (record["arguments"].get("train_folders") or standard_split)
 
 
+@pytest.mark.slow
+def test_every_shipped_card_names_the_actions_its_training_folders_have_no_file_of(data_root, tmp_path):
+    import shutil
+
+    from model.cards import main as note_untrained_actions
+    from model.data import actions_without_files, get_dataset
+
+    for card_path in BUNDLED_MODELS.glob("*.json"):
+        card = json.loads(card_path.read_text())
+        data = card["training"].get("data")
+        if card.get("kind") == "root_path" or data is None:
+            continue
+        expected = actions_without_files(get_dataset(card["dataset"]), data["folders"], data_root)
+        assert data.get("actions_without_files", []) == expected, card_path.name
+    assert json.loads((BUNDLED_MODELS / "cmu-small-t25.json").read_text())["training"]["data"][
+        "actions_without_files"] == ["washwindow"]
+    for suffix in (".onnx", ".json"):  # the tool writes it into the file's own card, which the service reads
+        shutil.copy(BUNDLED_MODELS / f"h36m-small-t10{suffix}", tmp_path / f"model{suffix}")
+    note_untrained_actions([str(tmp_path / "model.onnx"), "--data-root", str(data_root)])
+    metadata = {p.key: p.value for p in onnx.load(str(tmp_path / "model.onnx")).metadata_props}
+    assert json.loads(metadata["card"])["training"]["data"]["actions_without_files"] == []
+
+
 def test_validation_is_held_out_unless_a_network_trained_on_its_subject():
     from model.cards import validation_held_out
     from model.data import get_dataset

@@ -38,6 +38,8 @@ def test_models_list_every_model_with_its_card(client, registry):
     joined = {m["name"]: m["joined_from"] for m in body["models"]}
     assert passes["h36m-ensemble-t10"] == passes["h36m-small-t25-mirrored"] == 2
     assert body["default_by_horizon"] == {"10": "h36m-small-t10", "25": "h36m-small-t25-joined"}
+    untrained = {m["name"]: m["untrained_actions"] for m in body["models"]}
+    assert untrained["cmu-small-t10"] == ["washwindow"] and untrained["h36m-small-t10"] == []
     assert passes["h36m-small-t25-joined"] == 2 and joined["h36m-small-t25-joined"].endswith("h36m-small-t10.pt")
 
 
