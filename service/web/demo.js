@@ -43,10 +43,12 @@ function pickModelFor(c) {
   if (!c || !models.length) return;
   const joints = c.frames[0].length;
   const fitting = models.filter((m) => m.skeleton.joint_names.length === joints);
-  // one pass a window, as the service's defaults: ensembles and mirrored models are there to be picked by hand
+  // as the service's defaults: a joined forecast (the 10-frame network's 400 ms, then the 25-frame one's), else
+  // one pass a window; ensembles and mirrored models are there to be picked by hand
+  const joined = fitting.filter((m) => m.joined_from && m.pose_frame === "model" && Math.max(...m.horizons) >= 25);
   const onePass = fitting.filter((m) => m.passes === 1);
   const pool = onePass.length ? onePass : fitting;
-  const best = pool.find((m) => Math.max(...m.horizons) >= 25) || pool[0];
+  const best = joined[0] || pool.find((m) => Math.max(...m.horizons) >= 25) || pool[0];
   if (best) $("model").value = best.name;
 }
 

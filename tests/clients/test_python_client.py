@@ -202,7 +202,7 @@ def test_replay_chooses_the_services_default_position_model_of_the_shortest_serv
     assert default_model(models, "h36m", 10) == "h36m-small-t10"  # not the ensemble, nor the angle model
     assert default_model(models, "h36m", 25) == "h36m-small-t25-joined"  # the service's own 25-frame default
     assert default_model(models, "cmu", 10) == "cmu-small-t10"
-    assert default_model(models, "cmu", 25) == "cmu-small-t25"
+    assert default_model(models, "cmu", 25) == "cmu-small-t25-joined"  # CMU's joined one, by the same rule
     assert default_model(models, "cmu", 50) is None
 
 

@@ -136,7 +136,7 @@ def test_demo_page_connects_predicts_and_draws(start_server, browser, tmp_path):
     stats, png = asyncio.run(drive())
     assert stats.get("error") is None, stats
     assert stats["connected"] and stats["predictions"] >= 20 and stats["drawn"] >= 20
-    assert stats["model"] == "cmu-small-t25"  # the CMU clip's one-pass 25-frame model, not an ensemble
+    assert stats["model"] == "cmu-small-t25-joined"  # the CMU clip's joined 25-frame model, not an ensemble
     assert stats["halos"] >= 10  # the radii at 0.9 drawn around the predicted joints
     assert 0 <= stats["observedCoverage"] <= 1  # how often the stream's radii held at the horizon, so far
     assert 0 < stats["mpjpeMm"] < 300 and stats["latencyMs"] > 0  # measured for an answered pose, not judged
