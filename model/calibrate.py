@@ -83,6 +83,38 @@ def carried_calibration(card: dict, source: dict, source_name: str) -> dict:
     return calibration | {"carried_from": carried}
 
 
+def radii_for(card: dict) -> str | None:
+    """The sha256 of the weights a card's radii were calibrated for (a carried calibration's source weights)."""
+    carried = card.get("calibration", {}).get("carried_from")
+    return carried["weights_sha256"] if carried else card["training"].get("weights", {}).get("sha256")
+
+
+def spliced_calibration(card: dict, calibration: dict, first: dict, first_name: str) -> dict:
+    """A joined forecast's radii with its opening frames' taken from `first`, the network whose forecast those
+    frames are (so its cross-person radii hold there exactly); refused unless `first` is that network and its
+    radii were calibrated across people."""
+    joined = card.get("joined")
+    if joined is None:
+        raise ValueError(f"{card['name']} is not a joined forecast: it has no opening frames of another network")
+    opening = joined["first_frames"].get("weights", {}).get("sha256")
+    if opening is None or opening != radii_for(first):
+        raise ValueError(f"{first_name}'s radii are not of the network that opens {card['name']} "
+                         f"(weights {str(radii_for(first))[:12]} against {str(opening)[:12]})")
+    source = first.get("calibration") or {}
+    if "predicted_by" not in source:
+        raise ValueError(f"{first_name}'s radii are not calibrated across people (no predicted_by)")
+    if (source["coverages"], source["definition"]) != (calibration["coverages"], calibration["definition"]):
+        raise ValueError(f"{first_name}'s radii have other levels or another scale")
+    frames = first["horizon"]
+    quantiles, strengths = list(calibration["quantiles"]), list(calibration["strengths"])
+    for level, opening_quantiles in enumerate(source["quantiles"]):
+        quantiles[level] = opening_quantiles + quantiles[level][frames:]
+    strengths[:frames] = source["strengths"]
+    return calibration | {"quantiles": quantiles, "strengths": strengths, "first_frames_from": {
+        "model": first_name, "frames": frames, "calibrated_on": source["calibrated_on"],
+        "predicted_by": source["predicted_by"]}}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="mgcn-calibrate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -94,13 +126,18 @@ def main(argv: list[str] | None = None) -> None:
                         help="take SOURCE's cross-person radii instead of calibrating (an all-subject fit)")
     parser.add_argument("--root-path", type=Path, metavar="ROOT.onnx",
                         help="a root-path model placing the world-frame forecasts (default: constant velocity)")
+    parser.add_argument("--first-frames", type=Path, metavar="FIRST.onnx",
+                        help="a joined forecast: its opening frames take FIRST's model-frame radii (FIRST is the "
+                             "network that predicts them, calibrated across people); --held-out calibrates the rest")
     parser.add_argument("--world-only", action="store_true",
                         help="recalibrate the world-frame radii alone, keeping the model-frame ones")
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
-    if args.carry and (args.held_out or args.world_only or args.root_path):
-        parser.error("--carry takes another model's radii; --held-out, --world-only and --root-path calibrate "
-                     "new ones: give one or the others")
+    if args.carry and (args.held_out or args.world_only or args.root_path or args.first_frames):
+        parser.error("--carry takes another model's radii; --held-out, --first-frames, --world-only and "
+                     "--root-path calibrate new ones: give one or the others")
+    if args.first_frames and (args.world_only or not args.held_out):
+        parser.error("--first-frames completes a --held-out calibration of the model frame")
     predict, about = load_predictor(args.model)
     if about["representation"] != "positions":
         raise SystemExit(f"{args.model}: radii are calibrated for joint positions; this is an "
@@ -154,6 +191,12 @@ def main(argv: list[str] | None = None) -> None:
                                                    described=described) | {"world": world}
         if args.held_out:
             card["calibration"]["predicted_by"] = sources
+        if args.first_frames:
+            try:
+                card["calibration"] = spliced_calibration(card, card["calibration"], json.loads(
+                    args.first_frames.with_suffix(".json").read_text()), args.first_frames.stem)
+            except ValueError as error:
+                parser.error(str(error))
     attach_card(args.model, card)
     calibration = card["calibration"]
     if args.world_only:

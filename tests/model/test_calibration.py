@@ -132,6 +132,7 @@ def test_radii_that_say_nothing_about_a_new_person_or_this_forecast_are_not_carr
     if source_trained_on is not None:  # a source whose S11 radii are in-sample
         card = json.loads((tmp_path / f"{source}.json").read_text())
         card["training"]["data"]["folders"] = source_trained_on
+        card["calibration"].pop("predicted_by")  # calibrated on S11 alone
         (tmp_path / f"{source}.json").write_text(json.dumps(card))
     target = tmp_path / "h36m-small-t25.onnx"
     before = target.with_suffix(".json").read_bytes(), target.read_bytes()
@@ -157,3 +158,41 @@ def test_world_only_recalibration_keeps_the_model_frame_radii_and_names_the_root
     assert after["world"]["root_path"].startswith("h36m-root-path (trained on S1") and after["world"]["windows"] > 1000
     assert after["world"]["predicted_by"] == {"S11 (validation split)": f"{tmp_path / 'h36m-ensemble-t10.onnx'} "
                                                                        f"(trained on S1 S6 S7 S8 S9)"}
+
+
+def test_a_joined_forecast_takes_its_opening_frames_radii_from_the_network_that_predicts_them():
+    import json
+
+    from model.calibrate import radii_for, spliced_calibration
+    from service.settings import BUNDLED_MODELS
+
+    first = json.loads((BUNDLED_MODELS / "h36m-small-t10.json").read_text())  # radii calibrated across people
+    joined = json.loads((BUNDLED_MODELS / "h36m-small-t25-joined.json").read_text())
+    calibration = joined["calibration"]
+    with pytest.raises(ValueError, match="not of the network that opens"):  # it opens with the all-subject fit
+        spliced_calibration(joined, calibration, first, "h36m-small-t10")
+    joined["joined"]["first_frames"]["weights"]["sha256"] = radii_for(first)  # as the held-out joined forecast
+    spliced = spliced_calibration(joined, calibration, first, "h36m-small-t10")
+    quantiles, own = np.array(spliced["quantiles"]), np.array(calibration["quantiles"])
+    np.testing.assert_array_equal(quantiles[:, :10], np.array(first["calibration"]["quantiles"]))
+    np.testing.assert_array_equal(quantiles[:, 10:], own[:, 10:])
+    assert spliced["strengths"] == first["calibration"]["strengths"] + calibration["strengths"][10:]
+    assert spliced["first_frames_from"]["predicted_by"] == first["calibration"]["predicted_by"]
+    del first["calibration"]["predicted_by"]
+    with pytest.raises(ValueError, match="not calibrated across people"):
+        spliced_calibration(joined, calibration, first, "h36m-small-t10")
+    with pytest.raises(ValueError, match="not a joined forecast"):
+        spliced_calibration(first, first["calibration"], first, "h36m-small-t10")
+
+
+def test_first_frames_radii_complete_a_held_out_calibration_and_nothing_else(tmp_path, capsys):
+    from model.calibrate import main
+
+    _copy_models(tmp_path, "h36m-small-t25-joined", "h36m-small-t10")
+    target = tmp_path / "h36m-small-t25-joined.onnx"
+    before = target.read_bytes()
+    for extra in ([], ["--world-only", "--held-out", "S1=x.pt"]):
+        with pytest.raises(SystemExit) as refusal:
+            main([str(target), "--first-frames", str(tmp_path / "h36m-small-t10.onnx"), *extra])
+        assert refusal.value.code == 2 and "completes a --held-out calibration" in capsys.readouterr().err
+    assert target.read_bytes() == before
