@@ -16,7 +16,9 @@ and level: the coverage (fraction of joints inside their radius) and mean radius
   a stream would send it, scored after the first --warm-up poses (100: 4 s) of each recording (with one group:
   its own radii corrected, as a card calibrated on that group serves them);
 - "own": calibrated on this subject itself (in-sample): the mean radius a static calibration needs for this person,
-  the sharpness to compare the others with.
+  the sharpness to compare the others with;
+- with --strengths S ...: "others, strength S", the "others" radii with the speed scale's strength fixed at S on
+  every frame instead of fitted per frame (a stronger scale widens fast people's radii more than calm ones').
 Static numbers use a window every 5 frames; online ones every window. Results: bench/results/subject_radii.json,
 keyed by the first group's model (a run replaces its key's last run).
 """
@@ -104,27 +106,31 @@ def online_row(calibration: Calibration, subject: Subject, level: float, horizon
             "recordings": len(per_recording)}
 
 
-def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES) -> dict:
+def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES, strengths: tuple[float, ...] = ()) -> dict:
     about = load_predictor(pairs[0][1])[1]
     spec, horizon = get_dataset(about["dataset"]), about["horizon"]
     subjects = {name: Subject(name, path, spec, horizon)
                 for name, path in tqdm(pairs, desc="predicting", unit="subject")}
     windows = {name: s.calibration_windows() for name, s in subjects.items()}
 
-    def calibrated(names: list[str]) -> Calibration:
+    def calibrated(names: list[str], strength: float | None = None) -> Calibration:
         errors = np.concatenate([windows[n][0] for n in names])
         observed = np.concatenate([windows[n][1] for n in names])
-        return Calibration.from_card(calibration_card(errors, observed, ",".join(names)))
+        fixed = None if strength is None else np.full(horizon, strength)
+        return Calibration.from_card(calibration_card(errors, observed, ",".join(names), fixed))
 
     first = pairs[0][0]
     first_only = calibrated([first])
     result = {"dataset": about["dataset"], "horizon": horizon, "frames": horizon_frames(horizon), "first": first,
               "warm_up_poses": warm_up,
-              "predicted_by": {n: s.predictor for n, s in subjects.items()}, "levels": list(LEVELS), "subjects": {}}
+              "predicted_by": {n: s.predictor for n, s in subjects.items()}, "levels": list(LEVELS),
+              "strengths": list(strengths), "subjects": {}}
     for name in tqdm(subjects, desc="subjects", unit="subject"):
         errors, observed = windows[name]
         own = calibrated([name])
-        others = calibrated([n for n in subjects if n != name]) if len(subjects) > 1 else None
+        rest = [n for n in subjects if n != name]
+        others = calibrated(rest) if rest else None
+        fixed_strength = {strength: calibrated(rest, strength) for strength in strengths} if rest else {}
         rows: dict = {}
         for level in LEVELS:
             rows[str(level)] = {
@@ -133,6 +139,9 @@ def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES) -> dict:
             }
             if others is not None:
                 rows[str(level)]["others"] = static_row(others, errors, observed, level, horizon)
+                for strength, fixed in fixed_strength.items():
+                    rows[str(level)][f"others, strength {strength:g}"] = static_row(fixed, errors, observed, level,
+                                                                                  horizon)
             if name != first:
                 rows[str(level)][f"{first} only"] = static_row(first_only, errors, observed, level, horizon)
         result["subjects"][name] = rows
@@ -146,7 +155,8 @@ def markdown(result: dict) -> str:
         lines += ["", f"nominal {level}:", "| subject | radii | " + " | ".join(f"{ms} ms" for ms in frames) + " |",
                   "|---|---|" + "---|" * len(frames)]
         for name, rows in result["subjects"].items():
-            for kind in (f"{result['first']} only", "others", "online", "own"):
+            fixed = [f"others, strength {strength:g}" for strength in result.get("strengths", [])]
+            for kind in (f"{result['first']} only", "others", *fixed, "online", "own"):
                 row = rows[str(level)].get(kind)
                 if row is None:
                     continue
@@ -162,9 +172,11 @@ def main() -> None:
                              "trained on it; the first is the baseline's calibration (its validation split)")
     parser.add_argument("--warm-up", type=int, default=WARM_UP_POSES, help="poses of each recording before the "
                         "online radii are scored (default %(default)s, 4 s)")
+    parser.add_argument("--strengths", type=float, nargs="+", default=[], metavar="S",
+                        help="also the others' radii with the scale's strength fixed at S on every frame")
     parser.add_argument("--json", type=Path, default=RESULTS / "subject_radii.json")
     args = parser.parse_args()
-    result = study(args.held_out, args.warm_up)
+    result = study(args.held_out, args.warm_up, tuple(args.strengths))
     print(markdown(result))
     update_key(args.json, Path(args.held_out[0][1]).stem, result)
 

@@ -124,10 +124,12 @@ def errors_and_observed(predict, windows: np.ndarray, horizon: int) -> tuple[np.
     return joint_errors(predicted, windows[:, INPUT_FRAMES:]), observed
 
 
-def calibration_card(errors: np.ndarray, observed: np.ndarray, calibrated_on: str) -> dict:
-    """What the service needs to compute radii with numpy, and how they were made (the model card's entry)."""
+def calibration_card(errors: np.ndarray, observed: np.ndarray, calibrated_on: str,
+                     strengths: np.ndarray | None = None) -> dict:
+    """What the service needs to compute radii with numpy, and how they were made (the model card's entry);
+    the scale's strength per frame fitted (fit_strengths) unless given."""
     speed = speed_scale(observed)
-    strengths = fit_strengths(errors, speed)
+    strengths = fit_strengths(errors, speed) if strengths is None else np.asarray(strengths, dtype=float)
     quantiles = adaptive_quantiles(errors, speed, strengths)
     return {
         "method": "split conformal prediction, locally adaptive, finite-sample corrected",

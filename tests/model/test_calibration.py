@@ -196,3 +196,19 @@ def test_first_frames_radii_complete_a_held_out_calibration_and_nothing_else(tmp
             main([str(target), "--first-frames", str(tmp_path / "h36m-small-t10.onnx"), *extra])
         assert refusal.value.code == 2 and "completes a --held-out calibration" in capsys.readouterr().err
     assert target.read_bytes() == before
+
+
+def test_a_fixed_strength_scales_every_window_s_radii_by_its_speed_to_that_power():
+    from model.calibration import calibration_card
+    from service.core.uncertainty import Calibration
+
+    rng = np.random.default_rng(0)
+    steps = rng.uniform(0, 20, size=(400, 1, 3, 1)) * np.array([1.0, 0.0, 0.0])  # each joint at its own speed
+    observed = np.cumsum(np.repeat(steps, 10, axis=1), axis=1)  # (windows, 10 frames, 3 joints, 3)
+    errors = rng.random((400, 2, 3))
+    for strength in (0.0, 1.0):
+        card = calibration_card(errors, observed, "synthetic", strengths=np.full(2, strength))
+        assert card["strengths"] == [strength, strength]
+        radii = Calibration.from_card(card).radii(observed.reshape(400, 10, -1), 0.9, 2)
+        ratio = radii / (np.abs(steps[:, 0, :, 0]) + 4.0)[:, None, :] ** strength
+        np.testing.assert_allclose(ratio, np.broadcast_to(ratio[:1], ratio.shape), rtol=1e-6)  # a quantile x scale
