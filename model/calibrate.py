@@ -89,17 +89,17 @@ def radii_for(card: dict) -> str | None:
     return carried["weights_sha256"] if carried else card["training"].get("weights", {}).get("sha256")
 
 
-def spliced_calibration(card: dict, calibration: dict, first: dict, first_name: str) -> dict:
-    """A joined forecast's radii with its opening frames' taken from `first`, the network whose forecast those
-    frames are (so its cross-person radii hold there exactly); refused unless `first` is that network and its
-    radii were calibrated across people."""
-    joined = card.get("joined")
+def spliced_calibration(card: dict, first: dict, first_name: str) -> dict:
+    """A joined forecast's radii (its card's) with its opening frames' taken from `first`, the network whose
+    forecast those frames are (so its cross-person radii hold there exactly); refused unless `first` is that
+    network and its radii were calibrated across people."""
+    joined, calibration = card.get("joined"), card["calibration"]
     if joined is None:
         raise ValueError(f"{card['name']} is not a joined forecast: it has no opening frames of another network")
-    opening = joined["first_frames"].get("weights", {}).get("sha256")
-    if opening is None or opening != radii_for(first):
+    opening, calibrated_for = joined["first_frames"].get("weights", {}).get("sha256"), radii_for(first)
+    if opening is None or opening != calibrated_for:
         raise ValueError(f"{first_name}'s radii are not of the network that opens {card['name']} "
-                         f"(weights {str(radii_for(first))[:12]} against {str(opening)[:12]})")
+                         f"(weights {str(calibrated_for)[:12]} against {str(opening)[:12]})")
     source = first.get("calibration") or {}
     if "predicted_by" not in source:
         raise ValueError(f"{first_name}'s radii are not calibrated across people (no predicted_by)")
@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> None:
             card["calibration"]["predicted_by"] = sources
         if args.first_frames:
             try:
-                card["calibration"] = spliced_calibration(card, card["calibration"], json.loads(
+                card["calibration"] = spliced_calibration(card, json.loads(
                     args.first_frames.with_suffix(".json").read_text()), args.first_frames.stem)
             except ValueError as error:
                 parser.error(str(error))

@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--data-root", type=Path, default=None)
     args = parser.parse_args(argv)
     label = f"{args.short_model.stem}" + ("" if args.long_model == args.short_model else f" + {args.long_model.stem}")
-    untrained = actions_without_files(get_dataset("cmu"), ["train"], args.data_root)
+    spec = get_dataset("cmu")
+    untrained = actions_without_files(spec, spec.splits["train"], args.data_root)
     print(markdown(*ours(args.short_model, args.long_model, args.data_root), label, untrained))
 
 

@@ -170,9 +170,9 @@ def test_a_joined_forecast_takes_its_opening_frames_radii_from_the_network_that_
     joined = json.loads((BUNDLED_MODELS / "h36m-small-t25-joined.json").read_text())
     calibration = joined["calibration"]
     with pytest.raises(ValueError, match="not of the network that opens"):  # it opens with the all-subject fit
-        spliced_calibration(joined, calibration, first, "h36m-small-t10")
+        spliced_calibration(joined, first, "h36m-small-t10")
     joined["joined"]["first_frames"]["weights"]["sha256"] = radii_for(first)  # as the held-out joined forecast
-    spliced = spliced_calibration(joined, calibration, first, "h36m-small-t10")
+    spliced = spliced_calibration(joined, first, "h36m-small-t10")
     quantiles, own = np.array(spliced["quantiles"]), np.array(calibration["quantiles"])
     np.testing.assert_array_equal(quantiles[:, :10], np.array(first["calibration"]["quantiles"]))
     np.testing.assert_array_equal(quantiles[:, 10:], own[:, 10:])
@@ -180,9 +180,9 @@ def test_a_joined_forecast_takes_its_opening_frames_radii_from_the_network_that_
     assert spliced["first_frames_from"]["predicted_by"] == first["calibration"]["predicted_by"]
     del first["calibration"]["predicted_by"]
     with pytest.raises(ValueError, match="not calibrated across people"):
-        spliced_calibration(joined, calibration, first, "h36m-small-t10")
+        spliced_calibration(joined, first, "h36m-small-t10")
     with pytest.raises(ValueError, match="not a joined forecast"):
-        spliced_calibration(first, first["calibration"], first, "h36m-small-t10")
+        spliced_calibration(first, first, "h36m-small-t10")
 
 
 def test_first_frames_radii_complete_a_held_out_calibration_and_nothing_else(tmp_path, capsys):
