@@ -18,7 +18,9 @@ and level: the coverage (fraction of joints inside their radius) and mean radius
 - "own": calibrated on this subject itself (in-sample): the mean radius a static calibration needs for this person,
   the sharpness to compare the others with;
 - with --strengths S ...: "others, strength S", the "others" radii with the speed scale's strength fixed at S on
-  every frame instead of fitted per frame (a stronger scale widens fast people's radii more than calm ones').
+  every frame instead of fitted per frame (a stronger scale widens fast people's radii more than calm ones');
+- with --worst-person: "others, worst-person strengths", each frame's strength (0 to 2) chosen for the worst of
+  the other groups, each left out of the rest in turn, rather than for the narrowest pooled radii.
 Static numbers use a window every 5 frames; online ones every window. Results: bench/results/subject_radii.json,
 keyed by the first group's model (a run replaces its key's last run).
 """
@@ -32,7 +34,14 @@ from tqdm import tqdm
 
 from bench.records import RESULTS, command_line, update_key
 from model.calibrate import group_sequences, held_out_pair
-from model.calibration import CALIBRATION_STRIDE, calibration_card, joint_errors
+from model.calibration import (
+    CALIBRATION_STRIDE,
+    FIT_COVERAGE,
+    calibration_card,
+    conformal_quantile,
+    joint_errors,
+    speed_scale,
+)
 from model.data import get_dataset
 from model.evaluate import load_predictor
 from model.metrics import horizon_frames
@@ -42,6 +51,8 @@ from service.core.uncertainty import Calibration
 
 LEVELS = (0.9, 0.95)
 WARM_UP_POSES = 100  # 4 s
+WORST_PERSON_STRENGTHS = tuple(0.25 * step for step in range(9))  # 0 to 2
+TIE_POINTS = 0.005  # worst-group deviations this close are equal; the narrower radii win
 
 
 class Subject:
@@ -66,6 +77,33 @@ class Subject:
         """(errors, observed) of a window every CALIBRATION_STRIDE frames, the windows mgcn-calibrate takes."""
         return (np.concatenate([e[::CALIBRATION_STRIDE] for _, _, _, e in self.recordings]),
                 np.concatenate([o[::CALIBRATION_STRIDE] for _, o, _, _ in self.recordings]))
+
+
+def worst_group_deviation(scores: np.ndarray, groups: np.ndarray) -> float:
+    """(windows, joints) scores of one future frame -> the largest |coverage - level| at LEVELS of any group
+    whose radii were calibrated on the other groups alone."""
+    worst = 0.0
+    for group in np.unique(groups):
+        inside, rest = scores[groups == group], scores[groups != group]
+        for level in LEVELS:
+            worst = max(worst, abs(float((inside <= conformal_quantile(rest, level)).mean()) - level))
+    return worst
+
+
+def worst_person_strengths(errors: np.ndarray, observed: np.ndarray, groups: np.ndarray) -> np.ndarray:
+    """(frames,) per future frame, the strength whose worst left-out group is nearest the levels; deviations
+    within TIE_POINTS tie, and the smallest pooled mean radius at FIT_COVERAGE breaks the tie."""
+    speed, chosen = speed_scale(observed), []
+    for frame in range(errors.shape[1]):
+        deviations, widths = [], []
+        for strength in WORST_PERSON_STRENGTHS:
+            scale = speed ** strength
+            scores = errors[:, frame] / scale
+            deviations.append(worst_group_deviation(scores, groups))
+            widths.append(float((conformal_quantile(scores, FIT_COVERAGE) * scale).mean()))
+        tied = [i for i, deviation in enumerate(deviations) if deviation <= min(deviations) + TIE_POINTS]
+        chosen.append(WORST_PERSON_STRENGTHS[min(tied, key=widths.__getitem__)])
+    return np.array(chosen)
 
 
 def static_row(calibration: Calibration, errors: np.ndarray, observed: np.ndarray, level: float,
@@ -106,17 +144,21 @@ def online_row(calibration: Calibration, subject: Subject, level: float, horizon
             "recordings": len(per_recording)}
 
 
-def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES, strengths: tuple[float, ...] = ()) -> dict:
+def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES, strengths: tuple[float, ...] = (),
+          worst_person: bool = False) -> dict:
     about = load_predictor(pairs[0][1])[1]
     spec, horizon = get_dataset(about["dataset"]), about["horizon"]
     subjects = {name: Subject(name, path, spec, horizon)
                 for name, path in tqdm(pairs, desc="predicting", unit="subject")}
     windows = {name: s.calibration_windows() for name, s in subjects.items()}
 
-    def calibrated(names: list[str], strength: float | None = None) -> Calibration:
+    def calibrated(names: list[str], strength: float | None = None, worst: bool = False) -> Calibration:
         errors = np.concatenate([windows[n][0] for n in names])
         observed = np.concatenate([windows[n][1] for n in names])
         fixed = None if strength is None else np.full(horizon, strength)
+        if worst:
+            groups = np.concatenate([np.full(len(windows[n][0]), i) for i, n in enumerate(names)])
+            fixed = worst_person_strengths(errors, observed, groups)
         return Calibration.from_card(calibration_card(errors, observed, ",".join(names), fixed))
 
     first = pairs[0][0]
@@ -124,13 +166,16 @@ def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES, strengths
     result = {"dataset": about["dataset"], "horizon": horizon, "frames": horizon_frames(horizon), "first": first,
               "warm_up_poses": warm_up,
               "predicted_by": {n: s.predictor for n, s in subjects.items()}, "levels": list(LEVELS),
-              "strengths": list(strengths), "subjects": {}}
+              "strengths": list(strengths), "worst_person": worst_person, "subjects": {}}
     for name in tqdm(subjects, desc="subjects", unit="subject"):
         errors, observed = windows[name]
         own = calibrated([name])
         rest = [n for n in subjects if n != name]
         others = calibrated(rest) if rest else None
-        fixed_strength = {strength: calibrated(rest, strength) for strength in strengths} if rest else {}
+        fixed_strength = {f"others, strength {strength:g}": calibrated(rest, strength)
+                          for strength in strengths} if rest else {}
+        if worst_person and len(rest) >= 3:
+            fixed_strength["others, worst-person strengths"] = calibrated(rest, worst=True)
         rows: dict = {}
         for level in LEVELS:
             rows[str(level)] = {
@@ -139,9 +184,8 @@ def study(pairs: list[tuple[str, Path]], warm_up: int = WARM_UP_POSES, strengths
             }
             if others is not None:
                 rows[str(level)]["others"] = static_row(others, errors, observed, level, horizon)
-                for strength, fixed in fixed_strength.items():
-                    rows[str(level)][f"others, strength {strength:g}"] = static_row(fixed, errors, observed, level,
-                                                                                  horizon)
+                for kind, fixed in fixed_strength.items():
+                    rows[str(level)][kind] = static_row(fixed, errors, observed, level, horizon)
             if name != first:
                 rows[str(level)][f"{first} only"] = static_row(first_only, errors, observed, level, horizon)
         result["subjects"][name] = rows
@@ -156,6 +200,7 @@ def markdown(result: dict) -> str:
                   "|---|---|" + "---|" * len(frames)]
         for name, rows in result["subjects"].items():
             fixed = [f"others, strength {strength:g}" for strength in result.get("strengths", [])]
+            fixed += ["others, worst-person strengths"] if result.get("worst_person") else []
             for kind in (f"{result['first']} only", "others", *fixed, "online", "own"):
                 row = rows[str(level)].get(kind)
                 if row is None:
@@ -174,9 +219,11 @@ def main() -> None:
                         "online radii are scored (default %(default)s, 4 s)")
     parser.add_argument("--strengths", type=float, nargs="+", default=[], metavar="S",
                         help="also the others' radii with the scale's strength fixed at S on every frame")
+    parser.add_argument("--worst-person", action="store_true",
+                        help="also the others' radii with each frame's strength chosen for their worst person")
     parser.add_argument("--json", type=Path, default=RESULTS / "subject_radii.json")
     args = parser.parse_args()
-    result = study(args.held_out, args.warm_up, tuple(args.strengths))
+    result = study(args.held_out, args.warm_up, tuple(args.strengths), args.worst_person)
     print(markdown(result))
     update_key(args.json, Path(args.held_out[0][1]).stem, result)
 

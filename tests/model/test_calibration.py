@@ -212,3 +212,19 @@ def test_a_fixed_strength_scales_every_window_s_radii_by_its_speed_to_that_power
         radii = Calibration.from_card(card).radii(observed.reshape(400, 10, -1), 0.9, 2)
         ratio = radii / (np.abs(steps[:, 0, :, 0]) + 4.0)[:, None, :] ** strength
         np.testing.assert_allclose(ratio, np.broadcast_to(ratio[:1], ratio.shape), rtol=1e-6)  # a quantile x scale
+
+
+def test_the_worst_person_strength_is_the_one_that_covers_fast_and_calm_people_alike():
+    from bench.subject_radii import worst_group_deviation, worst_person_strengths
+    from model.calibration import speed_scale
+
+    rng = np.random.default_rng(1)
+    speeds = np.repeat([1.0, 4.0, 12.0, 30.0], 300)  # four people, each at their own pace, mm a frame
+    groups = np.repeat(np.arange(4), 300)
+    steps = speeds[:, None, None, None] * np.array([1.0, 0.0, 0.0])  # every joint at the person's speed
+    observed = np.cumsum(np.repeat(np.repeat(steps, 10, axis=1), 3, axis=2), axis=1)  # (windows, 10, 3 joints, 3)
+    errors = (speeds + 4.0)[:, None, None] * rng.exponential(size=(1200, 2, 3))  # errors in proportion to the scale
+    assert worst_person_strengths(errors, observed, groups).tolist() == [1.0, 1.0]
+    scale = speed_scale(observed)
+    fixed, proportional = (worst_group_deviation(errors[:, 0] / scale ** s, groups) for s in (0.0, 1.0))
+    assert fixed > 0.2 and proportional < 0.03  # fixed radii miss the fastest and calmest people badly
