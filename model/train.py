@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from model.batches import MAX_SPEED, TrainingWindows
-from model.checkpoint import load_weights, read_checkpoint, save_atomically, torch_predictor
+from model.checkpoint import load_checkpoint, load_weights, read_checkpoint, save_atomically, torch_predictor
 from model.data import DatasetSpec, default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
 from model.data.expmap_text import FRAME_STEP
@@ -41,6 +41,7 @@ from model.training import (
     make_train_step,
     resolve_precision,
 )
+from model.transfer import transfer_weights
 
 SCHEDULES = ("step", "cosine")
 RESUME_WARMUP_STEPS = 200  # after a compact checkpoint (no Adam moments): the rate ramps up again
@@ -115,7 +116,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
     parser.add_argument("--init", type=Path, default=None,
                         help="start from this checkpoint's weights (its network config), with a fresh optimiser and "
-                             "schedule: fine-tuning")
+                             "schedule: fine-tuning; from another dataset's network, its sizes and the weights of the "
+                             "joints both skeletons share (model.transfer)")
     parser.add_argument("--teacher", type=Path, action="append", default=[],
                         help="distil from this model (.onnx or .pt; repeat for an ensemble, forecasts averaged)")
     parser.add_argument("--teacher-weight", type=float, default=1.0,
@@ -244,9 +246,11 @@ def _network(args: argparse.Namespace, spec: DatasetSpec) -> tuple[MGCNConfig, s
     """A new run's network and preset, with the checkpoint it fine-tunes from (--init), if any."""
     if args.init is not None:  # fine-tuning: the checkpoint's network and weights, a fresh optimiser
         config, initial = read_checkpoint(args.init)
-        if args.override or config.horizon != args.horizon or initial["dataset"] != spec.name:
+        if args.override or config.horizon != args.horizon:
             raise SystemExit(f"--init {args.init} fixes the network ({initial['dataset']}, horizon "
-                             f"{config.horizon}); give its --dataset and --horizon and no --override")
+                             f"{config.horizon}); give its --horizon and no --override")
+        if initial["dataset"] != spec.name:  # another skeleton's network: its sizes, shared joints' weights
+            config = dataclasses.replace(config, skeleton=spec.skeleton.name)
         return config, initial.get("preset", args.preset), initial
     overrides = dict(_parse_override(o) for o in args.override)
     config = make_config(args.preset, skeleton=spec.skeleton.name, horizon=args.horizon,
@@ -400,7 +404,10 @@ class Run:
         self.model = model = MGCN(self.config).to(device)
         if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
             torch.manual_seed(args.seed + replica.rank)
-        if initial is not None:
+        if initial is not None and initial["dataset"] != spec.name:
+            shared = transfer_weights(load_checkpoint(args.init)[0], model)
+            print(f"started from {args.init} ({initial['dataset']}): {shared:.0%} of the weights, by shared joint")
+        elif initial is not None:
             load_weights(model, initial["model"])  # a compact or half checkpoint too
         teacher = ensemble_teacher(args.teacher, self.config.horizon, device, self.threads) if args.teacher else None
         recipe = Recipe(velocity_weight=args.velocity_weight, observed_weight=args.observed_weight,
