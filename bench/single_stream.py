@@ -51,18 +51,19 @@ def median_ms(call, repeats: int, what: str, pause_s: float = 0.0) -> float:
 
 def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[float, float, float, float]:
     """(the onnxruntime call at batch 1 back to back, the same paced like the stream, the radii of one window
-    at coverage 0.9, a stream's online radii update for one pose and its prediction), p50 ms."""
+    at coverage 0.9, a stream's online radii update for one pose and its prediction, with its report), p50 ms."""
     model = ModelRegistry.load(Settings()).models[model_name]
     radii, horizon, joints = model.card.calibration, model.card.horizon, model.card.joints
     frames = model.predict(window[None])[0, :horizon].reshape(horizon, joints, 3)
     static = radii.radii(window[None], 0.9, horizon)[0]
     online, count = OnlineRadii(0.9, horizon, joints), 0
 
-    def update() -> None:  # what a stream adds per pose: score the held predictions, correct the new radii
-        nonlocal count
+    def update() -> None:  # what a stream adds per pose: score the held predictions, correct the new radii and
+        nonlocal count  # report the coverage so far with them
         count += 1
         online.observe(frames[count % horizon][None], count)
         online.issue(frames, static, count)
+        online.report()
     for _ in range(2 * horizon):
         update()
     return (median_ms(lambda: model.predict(window[None]), repeats, "bare call"),
@@ -140,7 +141,7 @@ def main() -> None:
           f"| websocket stream (binary), round trip | "
           f"{stream:.3f} (over the paced call {stream - paced:.3f}) |\n"
           f"| radii of one prediction (numpy, coverage 0.9) | {radii:.3f} |\n"
-          f"| online radii: one pose scored, one prediction's radii corrected | {online:.3f} |")
+          f"| online radii: one pose scored, one prediction's radii corrected and reported | {online:.3f} |")
     write_json(args.json, result)
 
 

@@ -69,7 +69,7 @@ class OnlineRadii:
         self.due_for[rows, self._frame] = target
         self.due_frames[rows, self._frame] = frames
         self.due_limit[rows, self._frame] = np.where(sent > 0, sent * sent, -1.0)
-        self.due_joints[rows, self._frame] = np.count_nonzero(sent > 0, axis=1)
+        self.due_joints[rows, self._frame] = (sent > 0).sum(axis=1)
         if self.seen_at.max() > count:  # poses that came while the prediction was being made (a stream's next)
             for number in sorted(int(n) for n in self.seen_at if n > count):
                 self._score(number, self.poses[number % self.horizon])
@@ -83,7 +83,7 @@ class OnlineRadii:
         if not due.any():
             return
         difference = self.due_frames[slot] - truth
-        inside = np.count_nonzero(np.einsum("hjc,hjc->hj", difference, difference) <= self.due_limit[slot], axis=1)
+        inside = (np.einsum("hjc,hjc->hj", difference, difference) <= self.due_limit[slot]).sum(axis=1)
         joints = self.due_joints[slot]
         scored = due & (joints > 0)  # a frame of joints fixed in the model frame (radius 0) says nothing
         covered = scored * inside / np.maximum(joints, 1)
@@ -91,18 +91,16 @@ class OnlineRadii:
         self.covered += covered
         if self.adapt:
             step = self.rate * (self.coverage * scored - covered)
-            self.log_scale = np.minimum(np.maximum(self.log_scale + step, -MAX_LOG_SCALE), MAX_LOG_SCALE)
+            self.log_scale = np.clip(self.log_scale + step, -MAX_LOG_SCALE, MAX_LOG_SCALE)
 
     def observed(self) -> np.ndarray:
         """(horizon,) the fraction of scored joints inside their radius so far, per future frame (NaN: none yet)."""
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(self.scored > 0, self.covered / np.maximum(self.scored, 1), np.nan)
+        return np.divide(self.covered, self.scored, out=np.full(self.horizon, np.nan), where=self.scored > 0)
 
     def report(self) -> dict:
         """The answer's fields: observed coverage per future frame (None before any is scored) and counts."""
-        observed = self.observed()
-        return {"observed_coverage": [None if math.isnan(v) else round(float(v), 4) for v in observed],
-                "scored": self.scored.tolist()}
+        observed = np.round(self.observed(), 4).tolist()  # rounded at once; NaN (none scored) != itself
+        return {"observed_coverage": [None if v != v else v for v in observed], "scored": self.scored.tolist()}
 
     def to_bytes(self) -> bytes:
         """The whole state for a session store: horizon and joints (int64), then the arrays of _STATE."""
