@@ -58,8 +58,9 @@ def bare_call_ms(model_name: str, window: np.ndarray, repeats: int) -> tuple[flo
     static = radii.radii(window[None], 0.9, horizon)[0]
     online, count = OnlineRadii(0.9, horizon, joints), 0
 
-    def update() -> None:  # what a stream adds per pose: score the held predictions, correct the new radii and
-        nonlocal count  # report the coverage so far with them
+    def update() -> None:
+        """What a stream adds per pose: score the held predictions, correct the new radii, report coverage."""
+        nonlocal count
         count += 1
         online.observe(frames[count % horizon][None], count)
         online.issue(frames, static, count)

@@ -94,10 +94,10 @@ def worst_person_strengths(errors: np.ndarray, observed: np.ndarray, groups: np.
     """(frames,) per future frame, the strength whose worst left-out group is nearest the levels; deviations
     within TIE_POINTS tie, and the smallest pooled mean radius at FIT_COVERAGE breaks the tie."""
     speed, chosen = speed_scale(observed), []
+    scales = [speed ** strength for strength in WORST_PERSON_STRENGTHS]  # the same for every frame
     for frame in range(errors.shape[1]):
         deviations, widths = [], []
-        for strength in WORST_PERSON_STRENGTHS:
-            scale = speed ** strength
+        for scale in scales:
             scores = errors[:, frame] / scale
             deviations.append(worst_group_deviation(scores, groups))
             widths.append(float((conformal_quantile(scores, FIT_COVERAGE) * scale).mean()))

@@ -86,11 +86,10 @@ def speed_scale(observed: np.ndarray) -> np.ndarray:
 def fit_strengths(errors: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """(frames,) the power of the speed scale that gives each future frame its smallest mean radius at
     FIT_COVERAGE: near 0.5 short-term, where speed says much about the error, and towards 0 far ahead."""
-    chosen = []
+    chosen, scales = [], [speed ** strength for strength in STRENGTHS]  # the same for every frame
     for frame in range(errors.shape[1]):
         widths = []
-        for strength in STRENGTHS:
-            scale = speed ** strength
+        for scale in scales:
             quantile = conformal_quantile(errors[:, frame] / scale, FIT_COVERAGE)
             widths.append(float((quantile * scale).mean()))
         chosen.append(STRENGTHS[int(np.argmin(widths))])
