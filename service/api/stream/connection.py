@@ -7,6 +7,7 @@ each other, so such a reader gets only the newest prediction and nothing grows w
 from __future__ import annotations
 
 import asyncio
+import functools
 import time
 from collections import deque
 
@@ -30,6 +31,12 @@ CLOSE_GOING_AWAY, CLOSE_UNSUPPORTED, CLOSE_INVALID, CLOSE_POLICY, CLOSE_TOO_BIG,
 MAX_CONTROL_BACKLOG = 64
 MESSAGE_COUNTS = {kind: METRICS.stream_messages.labels(type=kind)  # counted on the hot path: looked up once
                   for kind in (*MESSAGE_TYPES, "other", "rate_limited")}
+
+
+@functools.cache
+def _prediction_latency(model: str):
+    """The model's child of the prediction latency histogram: a labels() lookup costs more than its observe."""
+    return METRICS.stream_prediction_seconds.labels(model=model)
 
 
 def _api_error(error: ServiceError | DomainError) -> ServiceError:
@@ -259,7 +266,7 @@ class StreamConnection:
 
     async def _predict_pending(self, session: Session, model: LoadedModel) -> None:
         """Predicts the newest due window and sends it; windows that arrive meanwhile replace each other."""
-        latency = METRICS.stream_prediction_seconds.labels(model=session.card.name)
+        latency = _prediction_latency(session.card.name)
         while self.pending is not None:
             seq, count, window, world, started = self.pending
             self.pending = None
