@@ -46,6 +46,7 @@ class Supervisor:
         self.context = multiprocessing.get_context("spawn")
         self.processes: list[BaseProcess] = []
         self.stopping = False
+        self.terminated: set[int | None] = set()  # the pids sent SIGTERM: one each (a second skips the drain)
 
     def _start_one(self) -> BaseProcess:
         process = self.context.Process(target=_worker, args=(self.overrides, self.sock, os.getpid()), daemon=False)
@@ -54,9 +55,18 @@ class Supervisor:
 
     def _stop(self, signum: int, frame) -> None:
         self.stopping = True
+        self._terminate()
+
+    def _terminate(self) -> None:
         for process in self.processes:
-            if process.is_alive():
+            if process.is_alive() and process.pid not in self.terminated:
+                self.terminated.add(process.pid)
                 process.terminate()  # SIGTERM on POSIX
+
+    def _clean(self, process: BaseProcess) -> bool:
+        """Stopped cleanly: drained (exit 0), or ended by the stop's SIGTERM before it served (nothing to drain:
+        a serving worker handles SIGTERM itself)."""
+        return process.exitcode == 0 or (process.exitcode == -signal.SIGTERM and process.pid in self.terminated)
 
     def run(self) -> int:
         """Runs until SIGTERM or SIGINT; the exit status is 0 when every worker stopped cleanly."""
@@ -71,13 +81,14 @@ class Supervisor:
                                                                      "exit_code": process.exitcode})
                     _mark_dead(process.pid)
                     time.sleep(RESTART_PAUSE_S)
-                    self.processes[index] = self._start_one()
+                    if not self.stopping:  # a stop during the pause starts no one
+                        self.processes[index] = self._start_one()
             time.sleep(0.2)
+        self._terminate()  # a worker started while the stop came
         for process in self.processes:
             process.join()
-        codes = [process.exitcode for process in self.processes]
-        log.info("workers stopped", extra={"exit_codes": codes})
-        return 0 if all(code == 0 for code in codes) else 1
+        log.info("workers stopped", extra={"exit_codes": [process.exitcode for process in self.processes]})
+        return 0 if all(self._clean(process) for process in self.processes) else 1
 
 
 def _mark_dead(pid: int | None) -> None:

@@ -3,8 +3,12 @@ over the workers, a refusal without a shared store, and a clean drain on SIGTERM
 
 from __future__ import annotations
 
+import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import httpx
 import numpy as np
@@ -46,3 +50,57 @@ def test_two_workers_share_sessions_and_metrics_and_drain_on_sigterm(start_serve
 
     assert stream_then_sigterm(process, port, poses) == 1001
     assert process.wait(timeout=30) == 0
+
+
+def _workers(supervisor: int) -> set[int]:
+    """The supervisor's live worker processes (spawned ones: not multiprocessing's resource tracker)."""
+    found = set()
+    for pid in Path(f"/proc/{supervisor}/task/{supervisor}/children").read_text().split():
+        try:
+            if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                found.add(int(pid))
+        except FileNotFoundError:  # it ended meanwhile
+            pass
+    return found
+
+
+def _wait_for(condition, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+@pytest.mark.slow
+def test_a_dead_worker_is_replaced_and_a_stop_while_a_replacement_starts_exits_0(start_server, redis_server,
+                                                                                  tmp_path):
+    metrics_dir = tmp_path / "metrics"
+    process, base, _ = start_server(MGCN_WORKERS="2", MGCN_SESSION_STORE=redis_server.url,
+                                    PROMETHEUS_MULTIPROC_DIR=str(metrics_dir))
+    first = _workers(process.pid)
+    assert len(first) == 2
+    victim = min(first)
+    os.kill(victim, signal.SIGKILL)
+    _wait_for(lambda: len(_workers(process.pid) - first) == 1)  # the supervisor started another
+    (replacement,) = _workers(process.pid) - first
+
+    def replacement_served() -> bool:
+        httpx.get(f"{base}/v1/models")  # the kernel hands each connection to whichever worker accepts first
+        return any(path.stem.endswith(f"_{replacement}") for path in metrics_dir.glob("counter_*.db"))
+    _wait_for(replacement_served)
+
+    os.kill(replacement, signal.SIGKILL)
+    _wait_for(lambda: len(_workers(process.pid) - first - {replacement}) == 1)
+    process.send_signal(signal.SIGTERM)  # while the second replacement still loads its models: nothing to drain
+    assert process.wait(timeout=60) == 0
+
+
+@pytest.mark.slow
+def test_a_stop_during_a_restart_pause_starts_no_worker(start_server, redis_server):
+    process, _, _ = start_server(MGCN_WORKERS="2", MGCN_SESSION_STORE=redis_server.url)
+    (victim, survivor) = sorted(_workers(process.pid))
+    os.kill(victim, signal.SIGKILL)
+    _wait_for(lambda: not Path(f"/proc/{victim}").exists())  # reaped: the supervisor saw it die
+    process.send_signal(signal.SIGTERM)  # within the pause before its replacement
+    assert process.wait(timeout=60) == 1  # a worker died without draining
+    assert not Path(f"/proc/{survivor}").exists()
