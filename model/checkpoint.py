@@ -42,6 +42,13 @@ def load_checkpoint(path: Path) -> tuple[MGCN, dict]:
     return network.eval(), state
 
 
+def network_of(state: dict) -> MGCN:
+    """The network of a checkpoint's state as read_checkpoint gives it, with its selected weights, in eval mode."""
+    network = MGCN(make_config("paper", **state["config"]))
+    load_weights(network, state["model"])
+    return network.eval()
+
+
 def load_weights(module: torch.nn.Module, weights: dict) -> None:
     """Saved weights into a module: float16 ones (`mgcn-checkpoint weights --half`, `compact`) widened to float32,
     and buffers a compact checkpoint leaves out (rebuilt from the config) kept as the module built them."""

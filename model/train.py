@@ -22,7 +22,7 @@ from torch import nn
 from tqdm import tqdm
 
 from model.batches import MAX_SPEED, TrainingWindows
-from model.checkpoint import load_checkpoint, load_weights, read_checkpoint, save_atomically, torch_predictor
+from model.checkpoint import load_weights, network_of, read_checkpoint, save_atomically, torch_predictor
 from model.data import DatasetSpec, default_data_root, get_dataset, load_split
 from model.data.cache import cached_dataset, load_cached_split
 from model.data.expmap_text import FRAME_STEP
@@ -405,7 +405,7 @@ class Run:
         if not replica.leader:  # the same initial weights everywhere, other dropout masks than the leader's
             torch.manual_seed(args.seed + replica.rank)
         if initial is not None and initial["dataset"] != spec.name:
-            shared = transfer_weights(load_checkpoint(args.init)[0], model)
+            shared = transfer_weights(network_of(initial), model)
             print(f"started from {args.init} ({initial['dataset']}): {shared:.0%} of the weights, by shared joint")
         elif initial is not None:
             load_weights(model, initial["model"])  # a compact or half checkpoint too
