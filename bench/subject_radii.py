@@ -36,9 +36,9 @@ from bench.records import RESULTS, command_line, update_key
 from model.calibrate import group_sequences, held_out_pair
 from model.calibration import (
     CALIBRATION_STRIDE,
-    FIT_COVERAGE,
     calibration_card,
     conformal_quantile,
+    fit_width,
     joint_errors,
     speed_scale,
 )
@@ -100,7 +100,7 @@ def worst_person_strengths(errors: np.ndarray, observed: np.ndarray, groups: np.
         for scale in scales:
             scores = errors[:, frame] / scale
             deviations.append(worst_group_deviation(scores, groups))
-            widths.append(float((conformal_quantile(scores, FIT_COVERAGE) * scale).mean()))
+            widths.append(fit_width(scores, scale))
         tied = [i for i, deviation in enumerate(deviations) if deviation <= min(deviations) + TIE_POINTS]
         chosen.append(WORST_PERSON_STRENGTHS[min(tied, key=widths.__getitem__)])
     return np.array(chosen)

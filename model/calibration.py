@@ -83,15 +83,18 @@ def speed_scale(observed: np.ndarray) -> np.ndarray:
     return model_frame_scale(observed.reshape(*observed.shape[:2], -1), SPEED_STEPS, FLOOR_MM)
 
 
+def fit_width(scores: np.ndarray, scale: np.ndarray) -> float:
+    """(windows, joints) scores of one future frame (its errors over `scale`) -> the mean radius at FIT_COVERAGE:
+    what a strength is judged by."""
+    return float((conformal_quantile(scores, FIT_COVERAGE) * scale).mean())
+
+
 def fit_strengths(errors: np.ndarray, speed: np.ndarray) -> np.ndarray:
     """(frames,) the power of the speed scale that gives each future frame its smallest mean radius at
     FIT_COVERAGE: near 0.5 short-term, where speed says much about the error, and towards 0 far ahead."""
     chosen, scales = [], [speed ** strength for strength in STRENGTHS]  # the same for every frame
     for frame in range(errors.shape[1]):
-        widths = []
-        for scale in scales:
-            quantile = conformal_quantile(errors[:, frame] / scale, FIT_COVERAGE)
-            widths.append(float((quantile * scale).mean()))
+        widths = [fit_width(errors[:, frame] / scale, scale) for scale in scales]
         chosen.append(STRENGTHS[int(np.argmin(widths))])
     return np.array(chosen)
 
